@@ -5,7 +5,10 @@ from __future__ import annotations
 import ml_collections
 
 from gac_dmc.agents import AGENTS
+from gac_dmc.agents.base import WARMUP_ACTIONS
 from gac_dmc.agents.gac import Q_CHOICES
+from gac_dmc.agents.sac import TEMPERATURE_LOSSES, UPDATE_ORDERS
+from gac_dmc.networks import INITS, LOG_STD_SQUASHES
 
 # Fields that change how fast a run goes but not what it computes on a given machine; a resumed run
 # may change them without --allow_config_change.
@@ -23,7 +26,7 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     c.seed = 0  # seeds networks, replay sampling, acting and the environment
     c.num_env_steps = 1_000_000  # budget in environment (control) steps, as in published DMC tables
     c.action_repeat = 2  # control steps per agent step; rewards are summed over them
-    c.warmup_steps = 10_000  # env steps acted by the freshly initialised stochastic policy, no updates
+    c.warmup_steps = 10_000  # env steps without updates, acted as agent.warmup_actions says
     c.updates_per_env_step = 1.0  # gradient updates per env step (x action_repeat per agent step)
     c.reset_interval = 0  # reset networks and Adam moments at its multiples past warm-up; 0: never
     c.batch_size = 256
@@ -57,6 +60,21 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     # SAC, GAC, OAC: bootstrap from mean - target_pessimism * (mean - min) of the target critics:
     # 1 = their min (clipped double Q, the paper's), 0 = their mean (the paper's "no min" ablation).
     a.target_pessimism = 1.0
+    # Settings where the SimBa repository's SAC (the SAC anchor) differs from the authors' rlkit
+    # code; configs/simba_settings.py switches them all. Warm-up acts with the initial policy
+    # (policy) or uniformly at random (uniform). Weights: PyTorch's default init (default) or
+    # orthogonal, gain sqrt(2) in hidden and 1 in output layers, zero biases (orthogonal).
+    a.warmup_actions = "policy"
+    a.init = "default"
+    # SAC, GAC, OAC: the actor's log-std is clipped to [log_std_min, log_std_max] (clip) or squashed
+    # into it by a tanh (tanh). Update order: temperature, then critic and actor from the same
+    # parameters (rlkit), or actor, temperature, then critic with the new ones (actor_first).
+    # Temperature loss on log alpha (log_alpha) or on alpha (alpha: gradient scaled by alpha).
+    a.log_std_min = -20.0
+    a.log_std_max = 2.0
+    a.log_std_squash = "clip"
+    a.update_order = "rlkit"
+    a.temperature_loss = "log_alpha"
     # Update forward passes under bf16 autocast (CPUs with AVX512-BF16 or AMX, GPUs): 1.3-1.6x
     # faster learner on this machine's CPU; Q heads, policy samples and losses stay fp32. Off: the
     # paper ran fp32.
@@ -154,9 +172,15 @@ def validate(config: ml_collections.ConfigDict) -> None:
                  "exploration_noise"):
         if config.agent[name] < 0:
             raise ConfigError(f"config.agent.{name} must be >= 0, got {config.agent[name]}")
-    if config.agent.q_choice not in Q_CHOICES:
-        raise ConfigError(f"config.agent.q_choice must be one of {', '.join(Q_CHOICES)}, got "
-                          f"{config.agent.q_choice!r}")
+    for name, choices in (("q_choice", Q_CHOICES), ("warmup_actions", WARMUP_ACTIONS),
+                          ("init", INITS), ("log_std_squash", LOG_STD_SQUASHES),
+                          ("update_order", UPDATE_ORDERS), ("temperature_loss", TEMPERATURE_LOSSES)):
+        if config.agent[name] not in choices:
+            raise ConfigError(f"config.agent.{name} must be one of {', '.join(choices)}, got "
+                              f"{config.agent[name]!r}")
+    if not config.agent.log_std_min < config.agent.log_std_max:
+        raise ConfigError(f"config.agent.log_std_min must be below log_std_max, got "
+                          f"{config.agent.log_std_min} and {config.agent.log_std_max}")
     if not config.agent.reward_shifts:
         raise ConfigError("config.agent.reward_shifts must hold at least one shift")
     if config.device not in ("auto", "cpu", "cuda"):

@@ -9,7 +9,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0
+INITS = ("default", "orthogonal")
+LOG_STD_SQUASHES = ("clip", "tanh")
 
 
 class EnsembleLinear(nn.Module):
@@ -68,7 +69,7 @@ class Critic(nn.Module):
     """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_dims: Sequence[int], num_critics: int,
-                 num_blocks: int = 0, width: int = 512):
+                 num_blocks: int = 0, width: int = 512, init: str = "default"):
         super().__init__()
         self.num_critics = num_critics
         in_dim = obs_dim + act_dim
@@ -79,6 +80,8 @@ class Critic(nn.Module):
             self.trunk, dims = None, [in_dim, *hidden_dims, 1]
         self.layers = nn.ModuleList(
             EnsembleLinear(num_critics, d_in, d_out) for d_in, d_out in zip(dims[:-1], dims[1:]))
+        if init == "orthogonal":
+            orthogonal_init_(self, head=self.layers[-1])
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, action], dim=-1).expand(self.num_critics, -1, -1)
@@ -101,6 +104,19 @@ class ResidualMLP(nn.Module):
         return self.head(self.trunk(x.unsqueeze(0)).squeeze(0))
 
 
+def orthogonal_init_(network: nn.Module, head: nn.Module) -> None:
+    """The SimBa repository's SAC initialisation: orthogonal weights with gain sqrt(2) (for ReLU)
+    in hidden layers and 1 in the output layer, zero biases; per member in an ensemble."""
+    with torch.no_grad():
+        for layer in network.modules():
+            if not isinstance(layer, (nn.Linear, EnsembleLinear)):
+                continue
+            gain = 1.0 if layer is head else math.sqrt(2.0)
+            for weight in (layer.weight if isinstance(layer, EnsembleLinear) else [layer.weight]):
+                nn.init.orthogonal_(weight, gain)
+            layer.bias.zero_()
+
+
 def mlp(in_dim: int, hidden_dims: Sequence[int], out_dim: int) -> nn.Sequential:
     """Linear-ReLU layers of hidden_dims and a linear output layer: the actors' shared body."""
     dims = [in_dim, *hidden_dims]
@@ -119,28 +135,44 @@ def actor_net(obs_dim: int, hidden_dims: Sequence[int], out_dim: int, num_blocks
 
 
 class Actor(nn.Module):
-    """Network giving the pre-tanh mean and log-std of a diagonal Gaussian policy."""
+    """Network giving the pre-tanh mean and log-std of a diagonal Gaussian policy.
+
+    The log-std is clipped to [log_std_min, log_std_max] (rlkit) or squashed into it by a tanh
+    (log_std_squash="tanh", the SimBa repository's SAC).
+    """
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_dims: Sequence[int],
-                 num_blocks: int = 0, width: int = 256):
+                 num_blocks: int = 0, width: int = 256, init: str = "default",
+                 log_std_min: float = -20.0, log_std_max: float = 2.0,
+                 log_std_squash: str = "clip"):
         super().__init__()
         self.net = actor_net(obs_dim, hidden_dims, 2 * act_dim, num_blocks, width)
+        self.log_std_min, self.log_std_max = log_std_min, log_std_max
+        self.log_std_squash = log_std_squash
         head = self.net.head if num_blocks else self.net[-1]
-        nn.init.uniform_(head.weight, -1e-3, 1e-3)  # as the authors' (rlkit) policy head
-        nn.init.uniform_(head.bias, -1e-3, 1e-3)
+        if init == "orthogonal":
+            orthogonal_init_(self, head)
+        else:
+            nn.init.uniform_(head.weight, -1e-3, 1e-3)  # as the authors' (rlkit) policy head
+            nn.init.uniform_(head.bias, -1e-3, 1e-3)
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         mu, log_std = self.net(obs).chunk(2, dim=-1)
-        return mu, log_std.clamp(LOG_STD_MIN, LOG_STD_MAX)
+        if self.log_std_squash == "tanh":
+            span = self.log_std_max - self.log_std_min
+            return mu, self.log_std_min + 0.5 * span * (1.0 + torch.tanh(log_std))
+        return mu, log_std.clamp(self.log_std_min, self.log_std_max)
 
 
 class DeterministicActor(nn.Module):
     """The same network giving one action tanh(net(obs)) in [-1, 1], as TD3's policy."""
 
     def __init__(self, obs_dim: int, act_dim: int, hidden_dims: Sequence[int],
-                 num_blocks: int = 0, width: int = 256):
+                 num_blocks: int = 0, width: int = 256, init: str = "default"):
         super().__init__()
         self.net = actor_net(obs_dim, hidden_dims, act_dim, num_blocks, width)
+        if init == "orthogonal":
+            orthogonal_init_(self, self.net.head if num_blocks else self.net[-1])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))

@@ -15,6 +15,7 @@ from gac_dmc.networks import Critic
 from gac_dmc.running_norm import RunningNorm
 
 ACT_MODES = ("warmup", "explore", "eval")
+WARMUP_ACTIONS = ("policy", "uniform")
 
 
 def critic_regression(q: torch.Tensor, target: torch.Tensor
@@ -53,9 +54,10 @@ class ActorCritic:
     def __init__(self, make_actor: Callable[[], nn.Module], make_critic: Callable[[], Critic], *,
                  obs_dim: int, actor_lr: float, critic_lr: float, gamma: float, tau: float,
                  device: str, seed: int, bf16: bool = False, normalize_obs: bool = False,
-                 n_step: int = 1):
+                 n_step: int = 1, warmup_actions: str = "policy"):
         self.device = torch.device(device)
         self.bf16, self.n_step = bf16, n_step
+        self.warmup_actions = warmup_actions
         self.gamma, self.tau = gamma, tau
         self._make_actor, self._make_critic = make_actor, make_critic
         with torch.random.fork_rng(devices=[]):
@@ -74,6 +76,10 @@ class ActorCritic:
         if self.obs_norm is not None and mode != "eval":
             self.obs_norm.update(obs)
         return self.normalize(torch.as_tensor(obs, device=self.device).unsqueeze(0))
+
+    def uniform_action(self, like: torch.Tensor) -> torch.Tensor:
+        """Uniform in [-1, 1]^A, from the agent's RNG: warm-up with warmup_actions="uniform"."""
+        return torch.rand(like.shape, generator=self.generator, device=self.device) * 2.0 - 1.0
 
     def normalize(self, obs: torch.Tensor) -> torch.Tensor:
         return obs if self.obs_norm is None else self.obs_norm(obs)

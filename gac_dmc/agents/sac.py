@@ -1,7 +1,9 @@
 """Soft Actor-Critic with automatic temperature: the trainer shared by SAC, GAC and OAC.
 
-One update follows the authors' (OAC/rlkit) order: the temperature is stepped first and its new
-value used; then critic and actor losses are computed from the same parameters and both stepped.
+By default one update follows the authors' (OAC/rlkit) order: the temperature is stepped first and
+its new value used; then critic and actor losses are computed from the same parameters and both
+stepped. update_order="actor_first" is the SimBa repository's order: actor, then temperature, then
+the critic with the new actor and temperature.
 """
 
 from __future__ import annotations
@@ -15,6 +17,9 @@ from gac_dmc import torch_state
 from gac_dmc.agents.base import ACT_MODES, ActorCritic, critic_regression
 from gac_dmc.networks import Actor, Critic, tanh_gaussian_sample
 
+UPDATE_ORDERS = ("rlkit", "actor_first")
+TEMPERATURE_LOSSES = ("log_alpha", "alpha")
+
 
 class SAC(ActorCritic):
     """SAC; GAC and OAC subclass it and change `explore`, how the agent acts while training."""
@@ -24,14 +29,20 @@ class SAC(ActorCritic):
                  alpha_lr: float = 3e-4, gamma: float = 0.99, tau: float = 5e-3,
                  init_alpha: float = 1.0, target_entropy: float | None = None,
                  target_pessimism: float = 1.0, critic_blocks: int = 0, critic_width: int = 512,
-                 actor_blocks: int = 0, actor_width: int = 256, device: str = "cpu",
-                 seed: int = 0, **options):
+                 actor_blocks: int = 0, actor_width: int = 256, init: str = "default",
+                 log_std_min: float = -20.0, log_std_max: float = 2.0,
+                 log_std_squash: str = "clip", update_order: str = "rlkit",
+                 temperature_loss: str = "log_alpha", device: str = "cpu", seed: int = 0,
+                 **options):
         super().__init__(
-            lambda: Actor(obs_dim, act_dim, hidden_dims, actor_blocks, actor_width),
-            lambda: Critic(obs_dim, act_dim, hidden_dims, num_critics, critic_blocks, critic_width),
+            lambda: Actor(obs_dim, act_dim, hidden_dims, actor_blocks, actor_width, init,
+                          log_std_min, log_std_max, log_std_squash),
+            lambda: Critic(obs_dim, act_dim, hidden_dims, num_critics, critic_blocks, critic_width,
+                           init),
             obs_dim=obs_dim, actor_lr=actor_lr, critic_lr=critic_lr, gamma=gamma, tau=tau,
             device=device, seed=seed, **options)
         self.target_pessimism = target_pessimism
+        self.update_order, self.temperature_loss = update_order, temperature_loss
         self.target_entropy = float(-act_dim if target_entropy is None else target_entropy)
         self.log_alpha = torch.tensor(float(np.log(init_alpha)), device=self.device,
                                       requires_grad=True)
@@ -47,6 +58,8 @@ class SAC(ActorCritic):
         mu, log_std = self.actor(obs_t)
         if mode == "eval":
             action, info = torch.tanh(mu), {}
+        elif mode == "warmup" and self.warmup_actions == "uniform":
+            action, info = self.uniform_action(mu), {}
         elif mode == "warmup":
             action, info = tanh_gaussian_sample(mu, log_std, self.generator)[0], {}
         else:
@@ -65,7 +78,15 @@ class SAC(ActorCritic):
         with self.autocast():
             mu, log_std = self.actor(b["obs"])
             action_pi, log_pi = tanh_gaussian_sample(mu, log_std, self.generator)
-            alpha_loss = self.alpha_loss(log_pi)
+        actor_first = self.update_order == "actor_first"
+        if actor_first:
+            with self.autocast():
+                actor_loss, actor_info = self.actor_loss(b["obs"], action_pi, log_pi,
+                                                         self.log_alpha.detach().exp())
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward(inputs=list(self.actor.parameters()))
+            self.actor_opt.step()
+        alpha_loss = self.alpha_loss(log_pi)
         self.alpha_opt.zero_grad(set_to_none=True)
         alpha_loss.backward()
         self.alpha_opt.step()
@@ -73,20 +94,25 @@ class SAC(ActorCritic):
 
         with self.autocast():
             critic_loss, critic_info = self.critic_loss(b, alpha)
-            actor_loss, actor_info = self.actor_loss(b["obs"], action_pi, log_pi, alpha)
+            if not actor_first:
+                actor_loss, actor_info = self.actor_loss(b["obs"], action_pi, log_pi, alpha)
         self.critic_opt.zero_grad(set_to_none=True)
-        self.actor_opt.zero_grad(set_to_none=True)
         critic_loss.backward(inputs=list(self.critic.parameters()))
-        actor_loss.backward(inputs=list(self.actor.parameters()))
+        if not actor_first:  # both gradients from the same parameters, then both steps
+            self.actor_opt.zero_grad(set_to_none=True)
+            actor_loss.backward(inputs=list(self.actor.parameters()))
         self.critic_opt.step()
-        self.actor_opt.step()
+        if not actor_first:
+            self.actor_opt.step()
         self.soft_update(self.critic_target, self.critic)
         info = {"alpha_loss": alpha_loss.detach(), "alpha": alpha, **critic_info, **actor_info}
         return {k: float(v) for k, v in info.items()}
 
     def alpha_loss(self, log_pi: torch.Tensor) -> torch.Tensor:
-        """Temperature loss driving the policy entropy towards target_entropy."""
-        return -(self.log_alpha * (log_pi.detach() + self.target_entropy)).mean()
+        """Temperature loss driving the policy entropy towards target_entropy; its gradient is
+        scaled by alpha itself with temperature_loss="alpha" (the SimBa repository's)."""
+        scale = self.log_alpha if self.temperature_loss == "log_alpha" else self.log_alpha.exp()
+        return -(scale * (log_pi.detach() + self.target_entropy)).mean()
 
     def critic_loss(self, b: dict[str, torch.Tensor],
                     alpha: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:

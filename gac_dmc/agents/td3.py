@@ -22,10 +22,13 @@ class TD3(ActorCritic):
                  gamma: float = 0.99, tau: float = 5e-3, policy_noise: float = 0.2,
                  noise_clip: float = 0.5, policy_delay: int = 2, exploration_noise: float = 0.1,
                  critic_blocks: int = 0, critic_width: int = 512, actor_blocks: int = 0,
-                 actor_width: int = 256, device: str = "cpu", seed: int = 0, **options):
+                 actor_width: int = 256, init: str = "default", device: str = "cpu", seed: int = 0,
+                 **options):
         super().__init__(
-            lambda: DeterministicActor(obs_dim, act_dim, hidden_dims, actor_blocks, actor_width),
-            lambda: Critic(obs_dim, act_dim, hidden_dims, num_critics, critic_blocks, critic_width),
+            lambda: DeterministicActor(obs_dim, act_dim, hidden_dims, actor_blocks, actor_width,
+                                       init),
+            lambda: Critic(obs_dim, act_dim, hidden_dims, num_critics, critic_blocks, critic_width,
+                           init),
             obs_dim=obs_dim, actor_lr=actor_lr, critic_lr=critic_lr, gamma=gamma, tau=tau,
             device=device, seed=seed, **options)
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
@@ -39,11 +42,14 @@ class TD3(ActorCritic):
     # ---- acting ----------------------------------------------------------------------------
     @torch.inference_mode()
     def act(self, obs: np.ndarray, mode: str, step: int = 0) -> tuple[np.ndarray, dict[str, float]]:
-        """The actor's action, plus Gaussian exploration noise outside evaluation (warm-up too)."""
+        """The actor's action, plus Gaussian exploration noise outside evaluation (in warm-up too,
+        unless warmup_actions="uniform")."""
         if mode not in ACT_MODES:
             raise ValueError(f"unknown act mode {mode!r}; expected one of {ACT_MODES}")
         action = self.actor(self.observe(obs, mode))
-        if mode != "eval":
+        if mode == "warmup" and self.warmup_actions == "uniform":
+            action = self.uniform_action(action)
+        elif mode != "eval":
             action = (action + self.noise(action.shape, self.exploration_noise)).clamp(-1.0, 1.0)
         return action[0].cpu().numpy(), {}
 
