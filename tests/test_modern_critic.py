@@ -177,7 +177,11 @@ MODERN = ("--config.agent.critic_blocks=1", "--config.agent.critic_width=32",
           "--config.agent.actor_blocks=1", "--config.agent.actor_width=32",
           "--config.agent.n_step=3", "--config.agent.normalize_obs=true",
           "--config.agent.target_pessimism=0.5", "--config.reset_interval=800",
-          "--config.num_env_steps=1600", "--config.updates_per_env_step=2")
+          "--config.num_env_steps=1600", "--config.updates_per_env_step=2",
+          # and the SimBa repository's SAC settings (tests/test_simba_settings.py)
+          "--config.agent.warmup_actions=uniform", "--config.agent.init=orthogonal",
+          "--config.agent.log_std_squash=tanh", "--config.agent.log_std_min=-10",
+          "--config.agent.update_order=actor_first", "--config.agent.temperature_loss=alpha")
 
 
 def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
