@@ -16,7 +16,7 @@ import sys
 
 from absl import app, flags
 
-from learning_table import read_anchors, table
+from learning_table import anchor_comparison, read_anchors, table
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -62,9 +62,11 @@ def main(argv: list[str]) -> None:
             print(f"sweep exited with {code}; the table shows what has finished", file=sys.stderr)
     print(f"Final evaluation return at {_ENV_STEPS.value} env steps (10 episodes per seed; "
           "ours: mean ± std over seeds (n: each seed); published: mean ± std (seeds)):\n")
-    print(table(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value,
-                read_anchors(_ANCHORS.value, _ENV_STEPS.value),
+    anchors = read_anchors(_ANCHORS.value, _ENV_STEPS.value)
+    print(table(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors,
                 os.path.splitext(os.path.basename(_CONFIG.value))[0]))
+    print("\nOurs minus the published SAC, with 95% Welch intervals (sample std over our seeds):\n")
+    print(anchor_comparison(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors))
 
 
 if __name__ == "__main__":

@@ -22,22 +22,58 @@ def final_returns(root: str, task: str, agent: str, env_steps: int) -> dict[int,
     return out
 
 
-def read_anchors(path: str, env_steps: int) -> dict[str, dict[str, str]]:
-    """task -> {source agent: "mean +- std (n)"} at exactly `env_steps`."""
-    anchors: dict[str, dict[str, str]] = {}
+Anchor = tuple[float, float, int]  # published mean, standard deviation, number of seeds
+
+
+def read_anchors(path: str, env_steps: int) -> dict[str, dict[str, Anchor]]:
+    """task -> {source agent: (mean, std, seeds)} at exactly `env_steps`."""
+    anchors: dict[str, dict[str, Anchor]] = {}
     if not os.path.exists(path):
         return anchors
     with open(path) as f:
         for row in csv.DictReader(f):
             if int(row["env_steps"]) == env_steps:
                 anchors.setdefault(row["task"], {})[row["agent"]] = (
-                    f"{float(row['mean_return']):.1f} ± {float(row['std_return']):.1f} "
-                    f"({row['n_seeds']})")
+                    float(row["mean_return"]), float(row["std_return"]), int(row["n_seeds"]))
     return anchors
 
 
+def welch_interval(ours: np.ndarray, anchor: Anchor, confidence: float = 0.95
+                   ) -> tuple[float, float, float]:
+    """Our mean minus the anchor's, and Welch's t interval of that difference (sample standard
+    deviations; the anchor's published std taken as one)."""
+    from scipy import stats
+
+    mean, std, n = anchor
+    var_ours, var_anchor = ours.var(ddof=1) / len(ours), std ** 2 / n
+    se = np.sqrt(var_ours + var_anchor)
+    dof = se ** 4 / (var_ours ** 2 / (len(ours) - 1) + var_anchor ** 2 / (n - 1))
+    half = stats.t.ppf(0.5 + confidence / 2, dof) * se
+    diff = ours.mean() - mean
+    return float(diff), float(diff - half), float(diff + half)
+
+
+def anchor_comparison(root: str, tasks: list[str], agents: list[str], env_steps: int,
+                      anchors: dict[str, dict[str, Anchor]], anchor: str = "sac") -> str:
+    """Markdown: each agent's mean minus the `anchor` agent's published mean, with its 95%
+    Welch interval: an interval that holds 0 is a difference 3 seeds cannot resolve."""
+    lines = [f"| task | {' | '.join(f'{a} - {anchor} (published)' for a in agents)} |",
+             "|" + "---|" * (len(agents) + 1)]
+    for task in tasks:
+        cells = [task]
+        for agent in agents:
+            returns = np.array(list(final_returns(root, task, agent, env_steps).values()))
+            if len(returns) < 2 or anchor not in anchors.get(task, {}):
+                cells.append("-")
+                continue
+            diff, low, high = welch_interval(returns, anchors[task][anchor])
+            cells.append(f"{diff:+.1f} [{low:+.1f}, {high:+.1f}]")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def table(root: str, tasks: list[str], agents: list[str], env_steps: int,
-          anchors: dict[str, dict[str, str]], config_name: str = "base") -> str:
+          anchors: dict[str, dict[str, Anchor]], config_name: str = "base") -> str:
     """Markdown: ours (mean ± population std over seeds, then each seed) and the anchors, per
     task; then each agent's mean over the tasks once every task has a finished run."""
     sources = sorted({a for per_task in anchors.values() for a in per_task})
@@ -56,7 +92,10 @@ def table(root: str, tasks: list[str], agents: list[str], env_steps: int,
                 task_means[agent].append(r.mean())
             else:
                 cells.append("not finished")
-        cells += [anchors.get(task, {}).get(s, "-") for s in sources]
+        for source in sources:
+            published = anchors.get(task, {}).get(source)
+            cells.append(f"{published[0]:.1f} ± {published[1]:.1f} ({published[2]})"
+                         if published else "-")
         lines.append("| " + " | ".join(cells) + " |")
     if len(tasks) > 1:
         cells = [f"mean over the {len(tasks)} tasks"]

@@ -3,6 +3,9 @@ import os
 import subprocess
 import sys
 
+import numpy as np
+import pytest
+
 from conftest import REPO
 
 sys.path.insert(0, os.path.join(REPO, "bench"))
@@ -49,3 +52,28 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     table = subprocess.run([sys.executable, script, *common, "--table_only"],
                            capture_output=True, text=True, cwd=REPO, timeout=120)
     assert "| task | gac (ours, gac_plus) | sac (ours, gac_plus) |" in table.stdout, table.stderr
+
+
+def test_anchor_comparison_is_welchs_interval(tmp_path):
+    from scipy import stats
+
+    ours = np.array([406.0, 364.0, 160.0])
+    anchor = (328.6, 43.4, 10)
+    diff, low, high = learning.welch_interval(ours, anchor)
+    assert diff == pytest.approx(ours.mean() - 328.6) and low < diff < high
+    for shift in (0.0, 150.0, -150.0):  # the interval holds 0 exactly when Welch's p >= 0.05
+        p = stats.ttest_ind_from_stats(ours.mean() + shift, ours.std(ddof=1), 3, *anchor,
+                                       equal_var=False).pvalue
+        d, lo, hi = learning.welch_interval(ours + shift, anchor)
+        assert (lo <= 0 <= hi) == (p >= 0.05)
+    for seed, value in enumerate(ours):
+        eval_dir = tmp_path / "cheetah-run" / "gac" / f"seed{seed}" / "eval"
+        eval_dir.mkdir(parents=True)
+        (eval_dir / "scores.jsonl").write_text(
+            json.dumps({"step": 100000, "status": "ok", "return_mean": value}) + "\n")
+    text = learning.anchor_comparison(str(tmp_path), ["cheetah-run", "walker-run"], ["gac"],
+                                      100000, {"cheetah-run": {"sac": anchor}})
+    rows = text.splitlines()
+    assert rows[0] == "| task | gac - sac (published) |"
+    assert rows[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
+    assert rows[3] == "| walker-run | - |"
