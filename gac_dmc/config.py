@@ -10,8 +10,9 @@ from gac_dmc.agents.gac import Q_CHOICES
 from gac_dmc.agents.sac import TEMPERATURE_LOSSES, UPDATE_ORDERS
 from gac_dmc.networks import INITS, LOG_STD_SQUASHES
 
-# Fields that change how fast a run goes but not what it computes on a given machine; a resumed run
-# may change them without --allow_config_change.
+# Fields that change how fast a run goes, and at most the float rounding of what it computes (the
+# thread count changes how matmuls and QR sum); a resumed run may change them without
+# --allow_config_change.
 RUNTIME_FIELDS = ("num_threads", "device", "log_to_console")
 
 
@@ -63,7 +64,8 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     # Settings where the SimBa repository's SAC (the SAC anchor) differs from the authors' rlkit
     # code; configs/simba_settings.py switches them all. Warm-up acts with the initial policy
     # (policy) or uniformly at random (uniform). Weights: PyTorch's default init (default) or
-    # orthogonal, gain sqrt(2) in hidden and 1 in output layers, zero biases (orthogonal).
+    # orthogonal, gain sqrt(2) in hidden and 1 in output layers, zero biases (orthogonal; also in
+    # residual blocks, where SimBa's own residual networks use He-normal instead).
     a.warmup_actions = "policy"
     a.init = "default"
     # SAC, GAC, OAC: the actor's log-std is clipped to [log_std_min, log_std_max] (clip) or squashed
