@@ -17,6 +17,17 @@ TINY = ("--config.agent.hidden_dims=32,32", "--config.batch_size=32",
         "--config.num_threads=1", "--config.agent.num_samples=8")
 
 
+def config_file(name: str):
+    """The module of configs/<name>.py, as --config=configs/<name>.py loads it."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"configs.{name}",
+                                                  os.path.join(REPO, "configs", f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def train_command(workdir: str, *overrides: str, config: str = "configs/walker.py") -> list[str]:
     return [sys.executable, "-m", "gac_dmc.train", f"--config={os.path.join(REPO, config)}",
             f"--workdir={workdir}", *TINY, *overrides]

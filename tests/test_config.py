@@ -1,10 +1,9 @@
 import os
 import subprocess
-import sys
 
 import pytest
 
-from conftest import REPO, train_command
+from conftest import REPO, config_file, train_command
 from gac_dmc.config import ConfigError, base_config, validate
 
 
@@ -60,11 +59,7 @@ def test_cli_rejects_bad_values_with_one_line_and_writes_nothing(tmp_path, overr
 
 
 def test_config_files_take_the_task_as_argument():
-    sys.path.insert(0, REPO)
-    try:
-        from configs import humanoid, walker
-    finally:
-        sys.path.remove(REPO)
+    humanoid, walker = config_file("humanoid"), config_file("walker")
     assert humanoid.get_config().task == "humanoid-walk"
     assert humanoid.get_config("run").task == "humanoid-run"
     assert walker.get_config().task == "walker-walk"

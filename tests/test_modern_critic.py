@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, run_evaluate, run_train, train_command
+from conftest import REPO, config_file, run_evaluate, run_train, train_command
 from gac_dmc.agents import GAC, SAC, TD3
 from gac_dmc.agents.base import n_step_fold
 from gac_dmc.checkpointing import CheckpointStore
@@ -213,13 +213,7 @@ def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
 
 
 def test_gac_plus_config_is_valid_and_switches_everything_on():
-    import sys
-    sys.path.insert(0, REPO)
-    try:
-        from configs import gac_plus
-    finally:
-        sys.path.remove(REPO)
-    config = gac_plus.get_config("walker-run")
+    config = config_file("gac_plus").get_config("walker-run")
     validate(config)
     a = config.agent
     assert config.task == "walker-run" and a.name == "gac"

@@ -3,13 +3,12 @@ log-std, update order, temperature loss) do what they say and are off by default
 
 import copy
 import math
-import sys
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import REPO
+from conftest import config_file
 from gac_dmc.agents import GAC, SAC, TD3
 from gac_dmc.config import ConfigError, base_config, validate
 from gac_dmc.networks import Actor, Critic, DeterministicActor
@@ -174,12 +173,7 @@ def test_invalid_settings_are_rejected(field, value, message):
 
 
 def test_simba_settings_config_switches_them_all():
-    sys.path.insert(0, REPO)
-    try:
-        from configs import simba_settings
-    finally:
-        sys.path.remove(REPO)
-    config = simba_settings.get_config("cheetah-run")
+    config = config_file("simba_settings").get_config("cheetah-run")
     validate(config)
     assert {k: config.agent[k] for k in SIMBA} == SIMBA and config.agent.log_std_max == 2.0
     defaults = base_config("cheetah-run").to_dict()
