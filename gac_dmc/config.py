@@ -20,6 +20,21 @@ class ConfigError(ValueError):
     """A configuration value that cannot work; its message is one line saying what to change."""
 
 
+def simba_sac_settings(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
+    """Switch c to the SimBa repository's SAC settings where they differ from rlkit's (in place).
+
+    Read from SonyResearch/simba (run.py, configs/agent/sac.yaml, scale_rl/networks/*.py,
+    scale_rl/agents/sac/*.py): the source of the SAC anchor in ../shared/anchors/dmc_returns.csv.
+    """
+    a = c.agent
+    a.warmup_actions = "uniform"  # run.py: action_space.sample() until the buffer can sample
+    a.init = "orthogonal"  # networks/layers.py MLPBlock: orthogonal(sqrt 2); heads orthogonal(1)
+    a.log_std_squash, a.log_std_min, a.log_std_max = "tanh", -10.0, 2.0  # networks/policies.py
+    a.update_order = "actor_first"  # agents/sac/sac_agent.py _update_sac_networks
+    a.temperature_loss = "alpha"  # agents/sac/sac_update.py update_temperature
+    return c
+
+
 def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     """Defaults of every run: the paper's GAC with SAC's trainer, budgets in env (control) steps."""
     c = ml_collections.ConfigDict()

@@ -219,7 +219,10 @@ def test_gac_plus_config_is_valid_and_switches_everything_on():
     assert config.task == "walker-run" and a.name == "gac"
     assert (a.critic_blocks, a.critic_width, a.actor_blocks, a.actor_width) == (2, 512, 1, 256)
     assert a.normalize_obs and a.n_step == 3 and a.target_pessimism == 0.5
-    assert config.updates_per_env_step == 2 and config.reset_interval == 50_000
+    assert config.updates_per_env_step == 1 and config.reset_interval == 50_000
+    simba = config_file("simba_settings").get_config("walker-run").agent
+    assert all(a[f] == simba[f] for f in ("warmup_actions", "init", "log_std_squash", "log_std_min",
+                                           "log_std_max", "update_order", "temperature_loss"))
 
 
 def test_plots_pool_runs_saved_before_the_new_fields_with_todays_defaults(tmp_path):
