@@ -16,7 +16,7 @@ import sys
 
 from absl import app, flags
 
-from learning_table import anchor_comparison, read_anchors, table
+from learning_table import anchor_comparison, exploration_comparison, read_anchors, table
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -67,6 +67,9 @@ def main(argv: list[str]) -> None:
                 os.path.splitext(os.path.basename(_CONFIG.value))[0]))
     print("\nOurs minus the published SAC, with 95% Welch intervals (sample std over our seeds):\n")
     print(anchor_comparison(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors))
+    if {"gac", "sac"} <= set(_AGENTS.value):
+        print("\nGreedy minus plain exploration on the same config, with 95% Welch intervals:\n")
+        print(exploration_comparison(_ROOT.value, _TASKS.value, _ENV_STEPS.value))
 
 
 if __name__ == "__main__":

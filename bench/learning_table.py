@@ -72,6 +72,22 @@ def anchor_comparison(root: str, tasks: list[str], agents: list[str], env_steps:
     return "\n".join(lines)
 
 
+def exploration_comparison(root: str, tasks: list[str], env_steps: int, greedy: str = "gac",
+                           plain: str = "sac") -> str:
+    """Markdown: `greedy` minus `plain` trained with the same config, with the 95% Welch interval
+    over both agents' seeds: whether GAC's exploration beats plain exploration on that critic."""
+    lines = [f"| task | {greedy} - {plain} (ours, same config) |", "|---|---|"]
+    for task in tasks:
+        ours = np.array(list(final_returns(root, task, greedy, env_steps).values()))
+        other = np.array(list(final_returns(root, task, plain, env_steps).values()))
+        if len(ours) < 2 or len(other) < 2:
+            lines.append(f"| {task} | - |")
+            continue
+        diff, low, high = welch_interval(ours, (other.mean(), other.std(ddof=1), len(other)))
+        lines.append(f"| {task} | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |")
+    return "\n".join(lines)
+
+
 def table(root: str, tasks: list[str], agents: list[str], env_steps: int,
           anchors: dict[str, dict[str, Anchor]], config_name: str = "base") -> str:
     """Markdown: ours (mean ± population std over seeds, then each seed) and the anchors, per

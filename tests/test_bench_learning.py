@@ -77,3 +77,25 @@ def test_anchor_comparison_is_welchs_interval(tmp_path):
     assert rows[0] == "| task | gac - sac (published) |"
     assert rows[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
     assert rows[3] == "| walker-run | - |"
+
+
+def test_exploration_comparison_is_welchs_test_between_our_agents(tmp_path):
+    from scipy import stats
+
+    returns = {"gac": [503.0, 420.0, 516.0], "sac": [326.0, 192.0, 259.0]}
+    for agent, values in returns.items():
+        for seed, value in enumerate(values):
+            eval_dir = tmp_path / "cheetah-run" / agent / f"seed{seed}" / "eval"
+            eval_dir.mkdir(parents=True)
+            (eval_dir / "scores.jsonl").write_text(
+                json.dumps({"step": 100000, "status": "ok", "return_mean": value}) + "\n")
+    rows = learning.exploration_comparison(str(tmp_path), ["cheetah-run", "walker-run"],
+                                           100000).splitlines()
+    assert rows[0] == "| task | gac - sac (ours, same config) |"
+    gac, sac = np.array(returns["gac"]), np.array(returns["sac"])
+    p = stats.ttest_ind(gac, sac, equal_var=False).pvalue
+    diff, low, high = (float(v) for v in rows[2].split("|")[2].replace("[", "").replace(
+        "]", "").replace(",", "").split())
+    assert diff == pytest.approx(gac.mean() - sac.mean(), abs=0.05)
+    assert p < 0.05 and 0 < low < diff < high
+    assert rows[3] == "| walker-run | - |"
