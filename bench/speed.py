@@ -4,6 +4,8 @@ SAC side by side (interleaved), and peak memory of a 1M-transition humanoid repl
   python bench/speed.py                       # everything, humanoid-run sizes, one torch thread
   python bench/speed.py --parts=learner --threads=2
   python bench/speed.py --parts=end_to_end,sb3 --tasks=walker-walk
+  python bench/speed.py --parts=learner --bf16 --agent_config=configs/gac_plus.py \
+      --agent_set=critic_width=256              # another config file's agent, edited
 
 SB3 needs the optional extra: pip install -e '.[bench]' (stable-baselines3, shimmy).
 """
@@ -37,6 +39,10 @@ _WARMUP = flags.DEFINE_integer("warmup_steps", 2000, "Env steps before updates s
 _STEPS = flags.DEFINE_integer("timed_steps", 2000, "Env steps timed after warm-up (x1000).")
 _REPEAT = flags.DEFINE_integer("action_repeat", 2, "Action repeat of every end-to-end run.")
 _BF16 = flags.DEFINE_bool("bf16", False, "Also measure our learner and trainer with agent.bf16.")
+_AGENT_CONFIG = flags.DEFINE_string(
+    "agent_config", None, "Learner rows time this config file's agent section (e.g. "
+    "configs/gac_plus.py) instead of the base config's MLPs of --width.")
+_AGENT_SET = flags.DEFINE_list("agent_set", [], "field=value edits of that agent section.")
 
 HUMANOID = (67, 21)  # humanoid-run observation and action sizes
 
@@ -66,6 +72,30 @@ def matmul_gflops() -> float:
     return 300 * 2 * _BATCH.value * _WIDTH.value ** 2 / (time.perf_counter() - start) / 1e9
 
 
+def learner_agent_config():
+    """The agent section the learner rows time: --agent_config's with --agent_set applied, or the
+    base config's with MLPs of --width."""
+    import importlib.util
+
+    from gac_dmc.config import base_config
+
+    if _AGENT_CONFIG.value is None:
+        config = base_config().agent
+        config.hidden_dims = (_WIDTH.value, _WIDTH.value)
+        return config
+    spec = importlib.util.spec_from_file_location("agent_config", _AGENT_CONFIG.value)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config = module.get_config().agent
+    for item in _AGENT_SET.value:
+        field, _, value = item.partition("=")
+        if field not in config:
+            sys.exit(f"bench/speed.py: error: --agent_set: no agent field {field!r}")
+        kind = type(config[field])
+        config[field] = value.lower() in ("1", "true") if kind is bool else kind(value)
+    return config
+
+
 def learner_updates_per_second(agent_name: str, obs_dim: int, act_dim: int, bf16: bool = False
                                ) -> tuple[list[float], list[float]]:
     """Updates/s of agent.update on batches sampled from a filled replay, as the trainer does,
@@ -74,13 +104,11 @@ def learner_updates_per_second(agent_name: str, obs_dim: int, act_dim: int, bf16
     from ml_collections import ConfigDict
 
     from gac_dmc.agents import make_agent
-    from gac_dmc.config import base_config
     from gac_dmc.replay import ReplayBuffer
 
     torch.set_num_threads(_THREADS.value)
-    config = base_config().agent
-    config.name, config.hidden_dims = agent_name, (_WIDTH.value, _WIDTH.value)
-    config.bf16 = bf16
+    config = learner_agent_config()
+    config.name, config.bf16 = agent_name, bf16
     agent = make_agent(ConfigDict(config), obs_dim, act_dim, device="cpu", seed=0)
     replay = ReplayBuffer(20_000, obs_dim, act_dim, seed=0)
     rng = np.random.default_rng(0)
@@ -217,12 +245,17 @@ def main(argv: list[str]) -> None:
         for agent in _AGENTS.value:
             for bf16 in (False, True) if _BF16.value else (False,):
                 rates, floors = learner_updates_per_second(agent, *HUMANOID, bf16)
-                print(f"learner {agent}{' bf16' if bf16 else ''} humanoid sizes (obs "
-                      f"{HUMANOID[0]}, act {HUMANOID[1]}, {_WIDTH.value}-{_WIDTH.value}, batch "
-                      f"{_BATCH.value}): median {median(rates):.1f} updates/s  (runs: "
-                      f"{', '.join(f'{r:.1f}' for r in rates)}); fp32 matmul floor "
-                      f"{median(floors):.1f} updates/s ({flop:.3f} GFLOP/update), learner at "
-                      f"{100 * median(rates) / median(floors):.0f}% of it")
+                nets = (f"{_WIDTH.value}-{_WIDTH.value}" if _AGENT_CONFIG.value is None else
+                        " ".join([os.path.basename(_AGENT_CONFIG.value), *_AGENT_SET.value]))
+                line = (f"learner {agent}{' bf16' if bf16 else ''} humanoid sizes (obs "
+                        f"{HUMANOID[0]}, act {HUMANOID[1]}, {nets}, batch {_BATCH.value}): median "
+                        f"{median(rates):.1f} updates/s  (runs: "
+                        f"{', '.join(f'{r:.1f}' for r in rates)})")
+                if _AGENT_CONFIG.value is None:  # the matmul count knows only the base MLPs
+                    line += (f"; fp32 matmul floor {median(floors):.1f} updates/s ({flop:.3f} "
+                             f"GFLOP/update), learner at "
+                             f"{100 * median(rates) / median(floors):.0f}% of it")
+                print(line)
     if parts & {"end_to_end", "sb3"}:
         for task in _TASKS.value:
             results: dict[str, list[float]] = {}
