@@ -63,8 +63,9 @@ def main(argv: list[str]) -> None:
     print(f"Final evaluation return at {_ENV_STEPS.value} env steps (10 episodes per seed; "
           "ours: mean ± std over seeds (n: each seed); published: mean ± std (seeds)):\n")
     anchors = read_anchors(_ANCHORS.value, _ENV_STEPS.value)
-    print(table(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors,
-                os.path.splitext(os.path.basename(_CONFIG.value))[0]))
+    label = " ".join([os.path.splitext(os.path.basename(_CONFIG.value))[0],
+                      *(o.removeprefix("--config.") for o in _EXTRA.value)])
+    print(table(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors, label))
     print("\nOurs minus the published SAC, with 95% Welch intervals (sample std over our seeds):\n")
     print(anchor_comparison(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors))
     if {"gac", "sac"} <= set(_AGENTS.value):
