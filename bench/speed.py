@@ -5,7 +5,7 @@ SAC side by side (interleaved), and peak memory of a 1M-transition humanoid repl
   python bench/speed.py --parts=learner --threads=2
   python bench/speed.py --parts=end_to_end,sb3 --tasks=walker-walk
   python bench/speed.py --parts=learner --bf16 --agent_config=configs/gac_plus.py \
-      --agent_set=critic_width=256              # another config file's agent, edited
+      --agent_config.agent.critic_width=256     # another config file's agent, overridden
 
 SB3 needs the optional extra: pip install -e '.[bench]' (stable-baselines3, shimmy).
 """
@@ -24,6 +24,8 @@ import time
 
 import numpy as np
 from absl import app, flags
+import ml_collections
+from ml_collections import config_flags
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -39,10 +41,10 @@ _WARMUP = flags.DEFINE_integer("warmup_steps", 2000, "Env steps before updates s
 _STEPS = flags.DEFINE_integer("timed_steps", 2000, "Env steps timed after warm-up (x1000).")
 _REPEAT = flags.DEFINE_integer("action_repeat", 2, "Action repeat of every end-to-end run.")
 _BF16 = flags.DEFINE_bool("bf16", False, "Also measure our learner and trainer with agent.bf16.")
-_AGENT_CONFIG = flags.DEFINE_string(
+_AGENT_CONFIG = config_flags.DEFINE_config_file(
     "agent_config", None, "Learner rows time this config file's agent section (e.g. "
-    "configs/gac_plus.py) instead of the base config's MLPs of --width.")
-_AGENT_SET = flags.DEFINE_list("agent_set", [], "field=value edits of that agent section.")
+    "configs/gac_plus.py, overridable as --agent_config.agent.x=...) instead of the base config's "
+    "MLPs of --width; its agent.name and agent.bf16 come from --agents and --bf16.")
 
 HUMANOID = (67, 21)  # humanoid-run observation and action sizes
 
@@ -72,34 +74,31 @@ def matmul_gflops() -> float:
     return 300 * 2 * _BATCH.value * _WIDTH.value ** 2 / (time.perf_counter() - start) / 1e9
 
 
-def learner_agent_config():
-    """The agent section the learner rows time: --agent_config's with --agent_set applied, or the
-    base config's with MLPs of --width."""
-    import importlib.util
-
+def learner_agent_config() -> ml_collections.ConfigDict:
+    """The agent section the learner rows time: --agent_config's, or the base config's with MLPs
+    of --width."""
     from gac_dmc.config import base_config
 
     if _AGENT_CONFIG.value is None:
         config = base_config().agent
         config.hidden_dims = (_WIDTH.value, _WIDTH.value)
         return config
-    spec = importlib.util.spec_from_file_location("agent_config", _AGENT_CONFIG.value)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    config = module.get_config().agent
-    for item in _AGENT_SET.value:
-        field, _, value = item.partition("=")
-        if field not in config:
-            sys.exit(f"bench/speed.py: error: --agent_set: no agent field {field!r}")
-        kind = type(config[field])
-        config[field] = value.lower() in ("1", "true") if kind is bool else kind(value)
-    return config
+    return _AGENT_CONFIG.value.agent
+
+
+def learner_label() -> str:
+    """The networks a learner row timed: the base MLPs' widths, or the config file and overrides."""
+    if _AGENT_CONFIG.value is None:
+        return f"{_WIDTH.value}-{_WIDTH.value}"
+    prefix = "--agent_config."
+    overrides = [a.removeprefix(prefix) for a in sys.argv if a.startswith(prefix)]
+    return " ".join([os.path.basename(config_flags.get_config_filename(flags.FLAGS["agent_config"])), *overrides])
 
 
 def learner_updates_per_second(agent_name: str, obs_dim: int, act_dim: int, bf16: bool = False
                                ) -> tuple[list[float], list[float]]:
     """Updates/s of agent.update on batches sampled from a filled replay, as the trainer does,
-    and the matmul floor in updates/s measured just before each repeat."""
+    and the matmul floor in updates/s measured just before each repeat (base MLPs only)."""
     import torch
     from ml_collections import ConfigDict
 
@@ -116,14 +115,15 @@ def learner_updates_per_second(agent_name: str, obs_dim: int, act_dim: int, bf16
         replay.add(rng.normal(size=obs_dim), rng.uniform(-1, 1, act_dim), rng.uniform(), 1.0,
                    rng.normal(size=obs_dim))
     for _ in range(30):
-        agent.update(replay.sample(_BATCH.value))
+        agent.update(replay.sample(_BATCH.value, config.n_step))
     rates, floors = [], []
     flop = sac_update_gflop(obs_dim, act_dim, _WIDTH.value, _BATCH.value)
     for _ in range(_REPEATS.value):
-        floors.append(matmul_gflops() / flop)
+        if _AGENT_CONFIG.value is None:  # the matmul count knows only the base MLPs
+            floors.append(matmul_gflops() / flop)
         start = time.perf_counter()
         for _ in range(_UPDATES.value):
-            agent.update(replay.sample(_BATCH.value))
+            agent.update(replay.sample(_BATCH.value, config.n_step))
         rates.append(_UPDATES.value / (time.perf_counter() - start))
     return rates, floors
 
@@ -245,13 +245,12 @@ def main(argv: list[str]) -> None:
         for agent in _AGENTS.value:
             for bf16 in (False, True) if _BF16.value else (False,):
                 rates, floors = learner_updates_per_second(agent, *HUMANOID, bf16)
-                nets = (f"{_WIDTH.value}-{_WIDTH.value}" if _AGENT_CONFIG.value is None else
-                        " ".join([os.path.basename(_AGENT_CONFIG.value), *_AGENT_SET.value]))
                 line = (f"learner {agent}{' bf16' if bf16 else ''} humanoid sizes (obs "
-                        f"{HUMANOID[0]}, act {HUMANOID[1]}, {nets}, batch {_BATCH.value}): median "
+                        f"{HUMANOID[0]}, act {HUMANOID[1]}, {learner_label()}, batch "
+                        f"{_BATCH.value}): median "
                         f"{median(rates):.1f} updates/s  (runs: "
                         f"{', '.join(f'{r:.1f}' for r in rates)})")
-                if _AGENT_CONFIG.value is None:  # the matmul count knows only the base MLPs
+                if floors:
                     line += (f"; fp32 matmul floor {median(floors):.1f} updates/s ({flop:.3f} "
                              f"GFLOP/update), learner at "
                              f"{100 * median(rates) / median(floors):.0f}% of it")
@@ -289,4 +288,6 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    from gac_dmc.cli import one_line_flags_parser
+
+    app.run(main, flags_parser=one_line_flags_parser("bench/speed.py"))

@@ -1,8 +1,10 @@
 """GAC's exploration on a modern critic: --config=configs/gac_plus.py:walker-run (any suite task).
 
 The critic recipe of BRO (Nauman et al., 2024) and SimBa (Lee et al., 2025) at their 100k-step
-DMC settings, switch by switch, on top of the SimBa repository's SAC settings (which alone lift
-GAC on cheetah-run, BENCHMARKS.md); every switch is also a field of configs/base.py, off there.
+DMC settings, switch by switch, on top of the SimBa repository's SAC settings (which alone lift GAC
+on cheetah-run, BENCHMARKS.md); every switch is also a field of configs/base.py, off there. Not all
+of SimBa's own recipe: it also uses one critic, AdamW at 1e-4 with weight decay 1e-2, a 128-wide
+actor, initial temperature 0.01, target entropy -|A|/2, 1-step returns and no resets.
 Its plain-exploration ablation is the same file with --config.agent.name=sac.
 """
 
@@ -17,8 +19,8 @@ def get_config(task: str = "walker-walk"):
     a.normalize_obs = True  # SimBa's running observation statistics
     a.target_pessimism = 0.5  # halfway between clipped double Q and the mean: less pessimistic
     a.n_step = 3
-    # SimBa's replay ratio: 2 updates per agent step at action repeat 2 (configs/base.yaml there),
-    # the base config's 1 per env step.
+    # SimBa's replay ratio: 2 updates per agent step (configs/base.yaml there) at its action repeat
+    # of 2 (configs/env/dmc_*.yaml there), the base config's 1 per env step.
     c.updates_per_env_step = 1.0
     c.reset_interval = 50_000  # resets (BRO resets at 15k and 50k within its first 100k steps)
     return c

@@ -93,9 +93,8 @@ def test_exploration_comparison_is_welchs_test_between_our_agents(tmp_path):
                                            100000).splitlines()
     assert rows[0] == "| task | gac - sac (ours, same config) |"
     gac, sac = np.array(returns["gac"]), np.array(returns["sac"])
-    p = stats.ttest_ind(gac, sac, equal_var=False).pvalue
-    diff, low, high = (float(v) for v in rows[2].split("|")[2].replace("[", "").replace(
-        "]", "").replace(",", "").split())
-    assert diff == pytest.approx(gac.mean() - sac.mean(), abs=0.05)
-    assert p < 0.05 and 0 < low < diff < high
+    low, high = stats.ttest_ind(gac, sac, equal_var=False).confidence_interval(0.95)
+    diff = gac.mean() - sac.mean()
+    assert rows[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
+    assert low > 0  # these seeds resolve the difference
     assert rows[3] == "| walker-run | - |"

@@ -12,7 +12,7 @@ from conftest import REPO, config_file, run_evaluate, run_train, train_command
 from gac_dmc.agents import GAC, SAC, TD3
 from gac_dmc.agents.base import n_step_fold
 from gac_dmc.checkpointing import CheckpointStore
-from gac_dmc.config import ConfigError, base_config, validate
+from gac_dmc.config import ConfigError, base_config, simba_sac_settings, validate
 from gac_dmc.metrics import read_rows
 from gac_dmc.networks import Actor, Critic
 from gac_dmc.replay import ReplayBuffer
@@ -219,10 +219,12 @@ def test_gac_plus_config_is_valid_and_switches_everything_on():
     assert config.task == "walker-run" and a.name == "gac"
     assert (a.critic_blocks, a.critic_width, a.actor_blocks, a.actor_width) == (2, 512, 1, 256)
     assert a.normalize_obs and a.n_step == 3 and a.target_pessimism == 0.5
-    assert config.updates_per_env_step == 1 and config.reset_interval == 50_000
-    simba = config_file("simba_settings").get_config("walker-run").agent
-    assert all(a[f] == simba[f] for f in ("warmup_actions", "init", "log_std_squash", "log_std_min",
-                                           "log_std_max", "update_order", "temperature_loss"))
+    # SimBa's 2 updates per agent step (configs/base.yaml there) at its action repeat of 2
+    assert config.updates_per_env_step * config.action_repeat == 2
+    assert config.reset_interval == 50_000
+    base = base_config("walker-run").agent.to_dict()
+    simba = simba_sac_settings(base_config("walker-run")).agent.to_dict()
+    assert all(a[f] == v for f, v in simba.items() if base[f] != v)
 
 
 def test_plots_pool_runs_saved_before_the_new_fields_with_todays_defaults(tmp_path):
