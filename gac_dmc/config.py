@@ -68,6 +68,7 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     a.num_critics = 2  # Q ensemble, targets take the min over all (3: tripleQ); RRS: per head
     a.actor_lr = 3e-4
     a.critic_lr = 3e-4
+    a.weight_decay = 0.0  # decoupled (AdamW) decay of actor and critic weights; SimBa: 1e-2
     a.alpha_lr = 3e-4  # SAC, GAC, OAC
     a.gamma = 0.99  # per agent step
     a.tau = 5e-3  # target critic soft-update rate, every update
@@ -186,7 +187,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
     if config.agent.gamma > 1 or config.agent.tau > 1:
         raise ConfigError("config.agent.gamma and config.agent.tau must be in (0, 1]")
     for name in ("sample_range", "beta", "beta_ub", "delta", "policy_noise", "noise_clip",
-                 "exploration_noise"):
+                 "exploration_noise", "weight_decay"):
         if config.agent[name] < 0:
             raise ConfigError(f"config.agent.{name} must be >= 0, got {config.agent[name]}")
     for name, choices in (("q_choice", Q_CHOICES), ("warmup_actions", WARMUP_ACTIONS),

@@ -1,5 +1,5 @@
 """The switches beyond the paper (residual networks, resets, n-step returns, target pessimism,
-observation normalisation) do what they say, are off by default, and survive a resume."""
+observation normalisation, weight decay) do what they say, are off by default, and survive a resume."""
 
 import os
 import subprocess
@@ -80,6 +80,23 @@ def test_reset_restores_fresh_parameters_and_optimizer_states(cls):
     assert int(agent.critic_opt.state[next(iter(agent.critic.parameters()))]["step"]) == 1
 
 
+@pytest.mark.parametrize("cls", [SAC, GAC])  # TD3's first update leaves its actor alone
+def test_weight_decay_is_decoupled_and_spares_the_temperature(cls):
+    lr, decay = 3e-4, 0.5
+    plain, decayed = tiny(cls), tiny(cls, weight_decay=decay)
+    start = decayed.state()
+    data = batch(np.random.default_rng(2))
+    plain.update(data)
+    decayed.update(data)
+    for name in ("actor", "critic"):  # one step: AdamW's p (1 - lr wd) - lr adam, Adam's p - lr adam
+        for key, value in getattr(decayed, name).state_dict().items():
+            initial = torch.from_numpy(start[name][key])
+            expected = getattr(plain, name).state_dict()[key] - lr * decay * initial
+            torch.testing.assert_close(value, expected, rtol=0, atol=1e-7)
+    assert float(decayed.log_alpha.detach()) == float(plain.log_alpha.detach())
+    assert plain.critic_opt.param_groups[0]["weight_decay"] == 0.0
+
+
 def test_n_step_fold_sums_discounted_rewards_up_to_the_episode_end():
     gamma = 0.9
     reward = torch.tensor([[1.0, 2.0, 4.0], [1.0, 2.0, 4.0], [1.0, 2.0, 4.0]])
@@ -147,6 +164,7 @@ def test_normalised_agent_updates_statistics_only_while_training():
     ("reset_interval", -2, "config.reset_interval must be >= 0"),
     ("reset_interval", 1001, "config.reset_interval=1001 must be a multiple of action_repeat"),
     ("agent.n_step", 3, "config.agent.n_step > 1 does not work with rrs"),
+    ("agent.weight_decay", -0.1, "config.agent.weight_decay must be >= 0"),
 ])
 def test_invalid_switch_values_are_rejected(field, value, message):
     config = base_config()
@@ -177,6 +195,7 @@ MODERN = ("--config.agent.critic_blocks=1", "--config.agent.critic_width=32",
           "--config.agent.actor_blocks=1", "--config.agent.actor_width=32",
           "--config.agent.n_step=3", "--config.agent.normalize_obs=true",
           "--config.agent.target_pessimism=0.5", "--config.reset_interval=800",
+          "--config.agent.weight_decay=0.01",
           "--config.num_env_steps=1600", "--config.updates_per_env_step=2",
           # and the SimBa repository's SAC settings (tests/test_simba_settings.py)
           "--config.agent.warmup_actions=uniform", "--config.agent.init=orthogonal",

@@ -1,5 +1,6 @@
 """What every agent holds: an actor, a critic ensemble with its target copy, Adam and one RNG,
-and what every agent may switch on: observation normalisation, n-step returns, network resets."""
+and what every agent may switch on: observation normalisation, n-step returns, network resets,
+decoupled weight decay."""
 
 from __future__ import annotations
 
@@ -54,7 +55,7 @@ class ActorCritic:
     def __init__(self, make_actor: Callable[[], nn.Module], make_critic: Callable[[], Critic], *,
                  obs_dim: int, actor_lr: float, critic_lr: float, gamma: float, tau: float,
                  device: str, seed: int, bf16: bool = False, normalize_obs: bool = False,
-                 n_step: int = 1, warmup_actions: str = "policy"):
+                 n_step: int = 1, warmup_actions: str = "policy", weight_decay: float = 0.0):
         self.device = torch.device(device)
         self.bf16, self.n_step = bf16, n_step
         self.warmup_actions = warmup_actions
@@ -65,8 +66,8 @@ class ActorCritic:
             self.actor = make_actor().to(self.device)
             self.critic = make_critic().to(self.device)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        self.actor_opt = self.adam(self.actor.parameters(), actor_lr)
-        self.critic_opt = self.adam(self.critic.parameters(), critic_lr)
+        self.actor_opt = self.adam(self.actor.parameters(), actor_lr, weight_decay)
+        self.critic_opt = self.adam(self.critic.parameters(), critic_lr, weight_decay)
         self.generator = torch.Generator(self.device)
         self.generator.manual_seed(seed + 1)
         self.obs_norm = RunningNorm(obs_dim) if normalize_obs else None
@@ -105,9 +106,11 @@ class ActorCritic:
         for opt in (self.actor_opt, self.critic_opt):
             opt.state.clear()
 
-    def adam(self, params, lr: float) -> torch.optim.Adam:
+    def adam(self, params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
+        """Adam, or AdamW (decoupled decay, as SimBa trains) where weight_decay > 0."""
         fused = {"fused": True} if self.device.type in ("cpu", "cuda") else {}
-        return torch.optim.Adam(params, lr=lr, **fused)
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay,
+                                decoupled_weight_decay=True, **fused)
 
     def autocast(self) -> torch.autocast:
         """The context of a loss's forward pass: bf16 matmuls when config.agent.bf16 is on."""
