@@ -5,7 +5,7 @@ DMC settings, switch by switch, on top of the SimBa repository's SAC settings (w
 on cheetah-run, BENCHMARKS.md); every switch is also a field of configs/base.py, off there. Not all
 of SimBa's own recipe: it also uses one critic, AdamW at 1e-4 with weight decay 1e-2, a 128-wide
 actor, initial temperature 0.01, target entropy -|A|/2, 1-step returns and no resets (all fields
-here; README gives them as overrides).
+here; README gives them as overrides, on our BRO-style blocks).
 Its plain-exploration ablation is the same file with --config.agent.name=sac.
 """
 

@@ -83,7 +83,7 @@ def test_reset_restores_fresh_parameters_and_optimizer_states(cls):
 @pytest.mark.parametrize("cls", [SAC, GAC])  # TD3's first update leaves its actor alone
 def test_weight_decay_is_decoupled_and_spares_the_temperature(cls):
     lr, decay = 3e-4, 0.5
-    plain, decayed = tiny(cls), tiny(cls, weight_decay=decay)
+    plain, decayed = tiny(cls, init_alpha=0.5), tiny(cls, init_alpha=0.5, weight_decay=decay)
     start = decayed.state()
     data = batch(np.random.default_rng(2))
     plain.update(data)
@@ -94,7 +94,8 @@ def test_weight_decay_is_decoupled_and_spares_the_temperature(cls):
             expected = getattr(plain, name).state_dict()[key] - lr * decay * initial
             torch.testing.assert_close(value, expected, rtol=0, atol=1e-7)
     assert float(decayed.log_alpha.detach()) == float(plain.log_alpha.detach())
-    assert plain.critic_opt.param_groups[0]["weight_decay"] == 0.0
+    assert decayed.alpha_opt.param_groups[0]["weight_decay"] == 0.0
+    assert decayed.critic_opt.param_groups[0]["weight_decay"] == decay
 
 
 def test_n_step_fold_sums_discounted_rewards_up_to_the_episode_end():
@@ -252,7 +253,7 @@ def test_plots_pool_runs_saved_before_the_new_fields_with_todays_defaults(tmp_pa
     from gac_dmc.workdir import write_json_atomic
 
     old = config_to_dict(base_config())
-    for field in ("target_pessimism", "critic_blocks", "n_step", "normalize_obs"):
+    for field in ("target_pessimism", "critic_blocks", "n_step", "normalize_obs", "weight_decay"):
         del old["agent"][field]
     old["agent"]["target_min"] = True
     no_min = {**old, "agent": {**old["agent"], "target_min": False}}

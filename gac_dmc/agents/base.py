@@ -109,8 +109,9 @@ class ActorCritic:
     def adam(self, params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
         """Adam, or AdamW (decoupled decay, as SimBa trains) where weight_decay > 0."""
         fused = {"fused": True} if self.device.type in ("cpu", "cuda") else {}
-        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay,
-                                decoupled_weight_decay=True, **fused)
+        if weight_decay:
+            return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, **fused)
+        return torch.optim.Adam(params, lr=lr, **fused)
 
     def autocast(self) -> torch.autocast:
         """The context of a loss's forward pass: bf16 matmuls when config.agent.bf16 is on."""
