@@ -23,5 +23,7 @@ def get_config(task: str = "walker-walk"):
     # SimBa's replay ratio: 2 updates per agent step (configs/base.yaml there) at its action repeat
     # of 2 (configs/env/dmc_*.yaml there), the base config's 1 per env step.
     c.updates_per_env_step = 1.0
-    c.reset_interval = 50_000  # resets (BRO resets at 15k and 50k within its first 100k steps)
+    # One reset in a 100k run. BRO's 2-updates-per-step runs (the anchor) reset once, at 15k agent
+    # steps, its 10-per-step runs at 15k and 50k (reset_list in jaxrl/bro/bro_learner.py there).
+    c.reset_interval = 50_000
     return c
