@@ -47,12 +47,25 @@ def _drop_closed_loop_errors(default_hook):
     return hook
 
 
+class _DropAbandonedReads(logging.Filter):
+    """A failed orbax read abandons its sibling reads, which fail alike or never finish; asyncio
+    logs each when it is collected, at a moment that varies. gac_dmc uses asyncio only via orbax."""
+
+    _MESSAGES = ("Task exception was never retrieved", "Task was destroyed but it is pending")
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith(self._MESSAGES)
+
+
 def _ocp():
     # orbax pulls in JAX; import it when a checkpoint is actually touched, on JAX's CPU backend.
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     import orbax.checkpoint as ocp
     # orbax logs every save, and failures with tracebacks; gac_dmc reports failures itself.
     logging.getLogger("absl").setLevel(logging.CRITICAL)
+    asyncio_logger = logging.getLogger("asyncio")
+    if not any(isinstance(f, _DropAbandonedReads) for f in asyncio_logger.filters):
+        asyncio_logger.addFilter(_DropAbandonedReads())
     if not getattr(sys.unraisablehook, "drops_closed_loop_errors", False):
         sys.unraisablehook = _drop_closed_loop_errors(sys.unraisablehook)
     return ocp

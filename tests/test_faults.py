@@ -7,6 +7,7 @@ import pickle
 import random
 import shutil
 import subprocess
+import sys
 import time
 
 import imageio.v2 as imageio
@@ -83,6 +84,48 @@ def test_corrupt_newest_full_checkpoint_falls_back_to_the_previous(tiny_run, tmp
     tree, rows = final_state(workdir)
     assert_same(expected_tree, tree)
     assert rows == expected_rows
+
+
+ABANDONED_READS = """
+import asyncio, gc, logging, sys
+from gac_dmc.checkpointing import CheckpointError, restore_path
+try:
+    restore_path(sys.argv[1])
+except CheckpointError as e:
+    print(f"warning: {e}", file=sys.stderr)
+
+async def fail():
+    raise ValueError("OUT_OF_RANGE: a sibling read")
+
+async def abandon():
+    loop = asyncio.get_running_loop()
+    loop.create_task(fail())
+    loop.create_task(asyncio.sleep(60))
+    await asyncio.sleep(0.01)
+
+loop = asyncio.new_event_loop()
+loop.run_until_complete(abandon())
+loop.close()
+gc.collect()
+logging.getLogger("asyncio").error("an unrelated asyncio error")
+"""
+
+
+def test_reads_abandoned_by_a_failed_restore_print_nothing(tmp_path):
+    """Which sibling reads of a corrupt checkpoint fail before asyncio collects them varies from
+    run to run; none of them may add to the one-line warning."""
+    store = CheckpointStore(str(tmp_path / "ck"))
+    store.save(1, {"w": np.arange(100_000, dtype=np.float32)}, {})
+    store.close()
+    data = max(glob.glob(str(tmp_path / "ck" / "1" / "arrays" / "**" / "*"), recursive=True),
+               key=lambda p: os.path.getsize(p) if os.path.isfile(p) else -1)
+    with open(data, "r+b") as f:
+        f.truncate(os.path.getsize(data) // 2)
+    proc = subprocess.run([sys.executable, "-c", ABANDONED_READS, str(tmp_path / "ck" / "1")],
+                          cwd=REPO, capture_output=True, text=True, check=True)
+    warning, *rest = proc.stderr.strip().splitlines()
+    assert warning.startswith(f"warning: cannot read {tmp_path / 'ck' / '1'}/arrays: ")
+    assert len(rest) == 1 and rest[0].endswith("an unrelated asyncio error")
 
 
 def test_a_flipped_byte_is_caught_by_the_checksum(tmp_path):
