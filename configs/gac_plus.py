@@ -4,8 +4,8 @@ The critic recipe of BRO (Nauman et al., 2024) and SimBa (Lee et al., 2025) at t
 DMC settings, switch by switch, on top of the SimBa repository's SAC settings (which alone lift GAC
 on cheetah-run, BENCHMARKS.md); every switch is also a field of configs/base.py, off there. Not all
 of SimBa's own recipe: it also uses one critic, AdamW at 1e-4 with weight decay 1e-2, a 128-wide
-actor, initial temperature 0.01, target entropy -|A|/2, 1-step returns and no resets (all fields
-here; README gives them as overrides, on our BRO-style blocks).
+actor, initial temperature 0.01, target entropy -|A|/2 and no resets (all fields here; README gives
+them as overrides, on our BRO-style blocks).
 Its plain-exploration ablation is the same file with --config.agent.name=sac.
 """
 
@@ -19,7 +19,9 @@ def get_config(task: str = "walker-walk"):
     a.actor_blocks, a.actor_width = 1, 256  # BRO's actor
     a.normalize_obs = True  # SimBa's running observation statistics
     a.target_pessimism = 0.5  # halfway between clipped double Q and the mean: less pessimistic
-    a.n_step = 3
+    # 1-step returns, as BRO and SimBa: uncorrected 3-step returns (this file until they were
+    # measured) left GAC and SAC at about half their walker-run score (BENCHMARKS.md).
+    a.n_step = 1
     # SimBa's replay ratio: 2 updates per agent step (configs/base.yaml there) at its action repeat
     # of 2 (configs/env/dmc_*.yaml there), the base config's 1 per env step.
     c.updates_per_env_step = 1.0

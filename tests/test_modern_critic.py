@@ -232,13 +232,13 @@ def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
     assert all(r["status"] == "ok" for r in scores)
 
 
-def test_gac_plus_config_is_valid_and_switches_everything_on():
+def test_gac_plus_config_is_valid_and_switches_the_critic_recipe_on():
     config = config_file("gac_plus").get_config("walker-run")
     validate(config)
     a = config.agent
     assert config.task == "walker-run" and a.name == "gac"
     assert (a.critic_blocks, a.critic_width, a.actor_blocks, a.actor_width) == (2, 512, 1, 256)
-    assert a.normalize_obs and a.n_step == 3 and a.target_pessimism == 0.5
+    assert a.normalize_obs and a.n_step == 1 and a.target_pessimism == 0.5
     # SimBa's 2 updates per agent step (configs/base.yaml there) at its action repeat of 2
     assert config.updates_per_env_step * config.action_repeat == 2
     assert config.reset_interval == 50_000
