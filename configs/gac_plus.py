@@ -20,8 +20,8 @@ def get_config(task: str = "walker-walk"):
     a.normalize_obs = True  # SimBa's running observation statistics
     a.target_pessimism = 0.5  # halfway between clipped double Q and the mean: less pessimistic
     # 1-step returns, as BRO and SimBa: uncorrected 3-step returns (this file until they were
-    # measured) cost GAC half its walker-run score and a fifth of its cheetah-run one (one seed,
-    # BENCHMARKS.md).
+    # measured) cost GAC half its walker-run score, a fifth of its cheetah-run one and 2% of its
+    # walker-walk one (one seed, BENCHMARKS.md).
     a.n_step = 1
     # SimBa's replay ratio: 2 updates per agent step (configs/base.yaml there) at its action repeat
     # of 2 (configs/env/dmc_*.yaml there), the base config's 1 per env step.
