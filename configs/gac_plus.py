@@ -29,6 +29,7 @@ def get_config(task: str = "walker-walk"):
     # One reset in a 100k run. BRO's 2-updates-per-step runs (the anchor) reset once, at 15k agent
     # steps, its 10-per-step runs at 15k and 50k (reset_list in jaxrl/bro/bro_learner.py there).
     # Kept because every bar was measured with it, though reset_interval=0 scored GAC 76.9 higher on
-    # cheetah-run (3 seeds) and level on walker-run (1 seed); SAC without it is unmeasured.
+    # cheetah-run (3 seeds) and level on walker-run (1 seed); SAC and walker-walk without it are
+    # unmeasured.
     c.reset_interval = 50_000
     return c
