@@ -1,11 +1,13 @@
 """Learning benchmark: agents x tasks x seeds at a fixed env-step budget, beside published anchors.
 
-  python bench/learning.py                 # run (or continue) the grid, then print the table
-  python bench/learning.py --table_only    # the table of what has finished
-  python bench/learning.py --config=configs/gac_plus.py --root=bench/results/100k_plus   # issue 8
+  python bench/learning.py                  # run (or continue) the grid, then print its table
+  python bench/learning.py --table_only     # the table, from bench/results/learning.csv
+  python bench/learning.py --config=configs/gac_plus.py --override=--config.agent.bf16=true
 
-Runs go through launch/sweep.py (trainer + evaluator per run, resumable), so a grid cut off by a
-session or a crash is finished by running the same command again.
+Runs go through launch/sweep.py (trainer + evaluator per run, resumable) into local run folders
+(git-ignored, under runs/bench/ by default), so a grid cut off by a session or a crash is finished
+by running the same command again. Every evaluation is appended to the results CSV as it appears;
+that CSV is what is committed, and every table is printed from it.
 """
 
 from __future__ import annotations
@@ -16,61 +18,141 @@ import sys
 
 from absl import app, flags
 
-from learning_table import anchor_comparison, exploration_comparison, read_anchors, table
+from gac_dmc import results
+from gac_dmc.cli import parse_seeds
+from gac_dmc.config import ConfigError
+from learning_table import anchor_comparison, differences, read_anchors, table
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-_ROOT = flags.DEFINE_string(
-    "root", os.path.join(REPO, "bench", "results", "100k"),
-    "Sweep folder; the committed results live in bench/results/100k (small JSON files only).")
 _CONFIG = flags.DEFINE_string("config", os.path.join(REPO, "configs", "base.py"),
                               "Config file of every run; tasks, agents and seeds come from below.")
+_EXTRA = flags.DEFINE_multi_string("override", [], "Extra --config.<field>=<value> for all runs.")
 _TASKS = flags.DEFINE_list("tasks", ["walker-walk", "cheetah-run", "walker-run"], "Suite tasks.")
 _AGENTS = flags.DEFINE_list("agents", ["gac", "sac"], "Agents.")
 _SEEDS = flags.DEFINE_string("seeds", "0-2", "Seeds, as for launch/sweep.py.")
 _ENV_STEPS = flags.DEFINE_integer("env_steps", 100_000, "Budget in env steps (action repeat 2).")
+_EVAL_INTERVAL = flags.DEFINE_integer(
+    "eval_interval", 10_000, "Env steps between evaluations (and full checkpoints).")
+_VARIANT = flags.DEFINE_string(
+    "variant", None, "Name of the runs' variant in the CSV; default: the config file's name and "
+    "the overrides, e.g. 'gac_plus agent.bf16=true'.")
+_VERSUS = flags.DEFINE_string(
+    "versus", None, "Also print each agent minus the same agent of this variant, e.g. base.")
+_ROOT = flags.DEFINE_string(
+    "root", None, "Folder of the local run folders; default runs/bench/<variant>.")
+_RESULTS = flags.DEFINE_string("results", os.path.join(REPO, "bench", "results", "learning.csv"),
+                               "Results CSV the evaluations are appended to and tables read.")
+_BENCHMARK = flags.DEFINE_string("benchmark", "learning", "The benchmark column of the rows.")
+_COMMIT = flags.DEFINE_string(
+    "commit", None, "Commit column of new rows; default: this checkout's HEAD (-dirty when its code "
+    "is modified). Give it when the runs were trained by another checkout.")
 _MAX_PARALLEL = flags.DEFINE_integer("max_parallel", 2, "Runs at once (one core each).")
-_TABLE_ONLY = flags.DEFINE_bool("table_only", False, "Only print the table of existing runs.")
+_TABLE_ONLY = flags.DEFINE_bool(
+    "table_only", False, "Run nothing: record what local runs have scored, print the table.")
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "Print every run's commands (the sweep's dry run).")
-_EXTRA = flags.DEFINE_multi_string("override", [], "Extra --config.<field>=<value> for all runs.")
 _ANCHORS = flags.DEFINE_string(
     "anchors", os.path.join(REPO, "..", "shared", "anchors", "dmc_returns.csv"),
     "Published returns (source, agent, task, env_steps, mean_return, std_return, n_seeds, ...).")
+_POLL_SECONDS = 60.0
+
+
+def variant() -> str:
+    return _VARIANT.value or results.variant_name(_CONFIG.value, _EXTRA.value)
+
+
+def root() -> str:
+    return os.path.abspath(_ROOT.value or os.path.join(REPO, "runs", "bench",
+                                                       variant().replace(" ", "__")))
 
 
 def sweep_command() -> list[str]:
-    """The grid as a launch/sweep.py invocation: 10 evaluation episodes every 10k env steps."""
-    steps = _ENV_STEPS.value
+    """The grid as a launch/sweep.py invocation: 10 evaluation episodes every eval_interval."""
+    steps, interval = _ENV_STEPS.value, min(_EVAL_INTERVAL.value, _ENV_STEPS.value)
     return [sys.executable, os.path.join(REPO, "launch", "sweep.py"),
             f"--config={os.path.abspath(_CONFIG.value)}",
             f"--tasks={','.join(_TASKS.value)}", f"--agents={','.join(_AGENTS.value)}",
-            f"--seeds={_SEEDS.value}", f"--root={os.path.abspath(_ROOT.value)}", "--executor=local",
+            f"--seeds={_SEEDS.value}", f"--root={root()}", "--executor=local",
             f"--max_parallel={_MAX_PARALLEL.value}", "--threads_per_run=1",
             "--eval_flags=--num_episodes=10 --video_every=0",
-            f"--config.num_env_steps={steps}", f"--config.eval_interval={min(10_000, steps)}",
-            f"--config.checkpoint_interval={min(10_000, steps)}", *_EXTRA.value]
+            f"--config.num_env_steps={steps}", f"--config.eval_interval={interval}",
+            f"--config.checkpoint_interval={interval}", *_EXTRA.value]
+
+
+def commit() -> str:
+    """HEAD of this checkout, with -dirty when its code differs from HEAD ('unknown' off git)."""
+    if _COMMIT.value:
+        return _COMMIT.value
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", REPO, *args], capture_output=True, text=True,
+                              check=True).stdout.strip()
+    try:
+        head = git("rev-parse", "--short=12", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no", "--", "gac_dmc", "configs",
+                    "launch", "bench/*.py")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("-dirty" if dirty else "")
+
+
+def record(head: str) -> int:
+    """Appends the evaluations of the grid's local run folders not yet in the results CSV."""
+    rows = []
+    for task in _TASKS.value:
+        for agent in _AGENTS.value:
+            for seed in parse_seeds(_SEEDS.value):
+                workdir = os.path.join(root(), task, agent, f"seed{seed}")
+                if os.path.exists(os.path.join(workdir, "config.json")):
+                    rows += results.run_rows(workdir, _BENCHMARK.value, variant(), head)
+    return results.append(_RESULTS.value, rows)
+
+
+def run_grid() -> None:
+    """Runs the sweep, appending evaluations to the CSV while it goes and once it has ended."""
+    head = commit()
+    sweep = subprocess.Popen(sweep_command(), cwd=REPO)
+    while True:
+        try:
+            code = sweep.wait(timeout=_POLL_SECONDS)
+            break
+        except subprocess.TimeoutExpired:
+            record(head)
+    added = record(head)
+    print(f"recorded {added} new evaluations in {_RESULTS.value}")
+    if code:
+        print(f"sweep exited with {code}; the table shows what has finished", file=sys.stderr)
 
 
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         sys.exit(f"bench/learning.py: error: unexpected arguments {argv[1:]}")
-    if _DRY_RUN.value:
-        sys.exit(subprocess.call([*sweep_command(), "--dry_run"], cwd=REPO))
-    if not _TABLE_ONLY.value:
-        code = subprocess.call(sweep_command(), cwd=REPO)
-        if code:
-            print(f"sweep exited with {code}; the table shows what has finished", file=sys.stderr)
-    print(f"Final evaluation return at {_ENV_STEPS.value} env steps (10 episodes per seed; "
-          "ours: mean ± std over seeds (n: each seed); published: mean ± std (seeds)):\n")
-    anchors = read_anchors(_ANCHORS.value, _ENV_STEPS.value)
-    label = " ".join([os.path.splitext(os.path.basename(_CONFIG.value))[0],
-                      *(o.removeprefix("--config.") for o in _EXTRA.value)])
-    print(table(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors, label))
+    try:
+        if _DRY_RUN.value:
+            sys.exit(subprocess.call([*sweep_command(), "--dry_run"], cwd=REPO))
+        if _TABLE_ONLY.value:
+            if os.path.isdir(root()):
+                record(commit())
+        else:
+            run_grid()
+        rows = results.read(_RESULTS.value)
+    except (results.ResultsError, ConfigError) as e:
+        sys.exit(f"bench/learning.py: error: {e}")
+    steps, tasks, agents = _ENV_STEPS.value, _TASKS.value, _AGENTS.value
+    anchors = read_anchors(_ANCHORS.value, steps)
+    print(f"Final evaluation return at {steps} env steps ({_RESULTS.value}, variant "
+          f"{variant()!r}; ours: mean ± population std over seeds (n: each seed); published: "
+          "mean ± std (seeds)):\n")
+    print(table(rows, tasks, agents, variant(), steps, anchors))
     print("\nOurs minus the published SAC, with 95% Welch intervals (sample std over our seeds):\n")
-    print(anchor_comparison(_ROOT.value, _TASKS.value, _AGENTS.value, _ENV_STEPS.value, anchors))
-    if {"gac", "sac"} <= set(_AGENTS.value):
+    print(anchor_comparison(rows, tasks, agents, variant(), steps, anchors))
+    if {"gac", "sac"} <= set(agents):
         print("\nGreedy minus plain exploration on the same config, with 95% Welch intervals:\n")
-        print(exploration_comparison(_ROOT.value, _TASKS.value, _ENV_STEPS.value))
+        print(differences(rows, tasks, [(("gac", variant()), ("sac", variant()))], steps))
+    if _VERSUS.value:
+        print(f"\nEach agent minus itself in variant {_VERSUS.value!r}, with 95% Welch "
+              "intervals:\n")
+        print(differences(rows, tasks, [((a, variant()), (a, _VERSUS.value)) for a in agents],
+                          steps))
 
 
 if __name__ == "__main__":

@@ -1,25 +1,24 @@
-"""The learning benchmark's table: each run's final evaluation return beside published anchors."""
+"""The learning benchmark's tables, from the results CSV: final returns beside published anchors,
+and differences between agents or variants with Welch intervals."""
 
 from __future__ import annotations
 
 import csv
 import os
+from typing import Any
 
 import numpy as np
 
+Rows = list[dict[str, Any]]  # rows of gac_dmc.results
+Cell = tuple[str, str]  # (agent, variant)
 
-def final_returns(root: str, task: str, agent: str, env_steps: int) -> dict[int, float]:
+
+def final_returns(rows: Rows, task: str, cell: Cell, env_steps: int) -> dict[int, float]:
     """Seed -> mean evaluation return of the policy checkpoint at `env_steps`."""
-    from gac_dmc.metrics import read_rows
-
-    out = {}
-    agent_dir = os.path.join(root, task, agent)
-    for name in sorted(os.listdir(agent_dir)) if os.path.isdir(agent_dir) else []:
-        rows = read_rows(os.path.join(agent_dir, name, "eval", "scores.jsonl"))
-        final = [r for r in rows if r["step"] == env_steps and r["status"] == "ok"]
-        if final and name.startswith("seed"):
-            out[int(name[4:])] = final[0]["return_mean"]
-    return out
+    agent, variant = cell
+    return {r["seed"]: r["eval_return"] for r in rows
+            if (r["task"], r["agent"], r["variant"], r["env_steps"]) ==
+            (task, agent, variant, env_steps)}
 
 
 Anchor = tuple[float, float, int]  # published mean, standard deviation, number of seeds
@@ -53,54 +52,78 @@ def welch_interval(ours: np.ndarray, anchor: Anchor, confidence: float = 0.95
     return float(diff), float(diff - half), float(diff + half)
 
 
-def anchor_comparison(root: str, tasks: list[str], agents: list[str], env_steps: int,
-                      anchors: dict[str, dict[str, Anchor]], anchor: str = "sac") -> str:
+def _interval(diff: float, low: float, high: float) -> str:
+    return f"{diff:+.1f} [{low:+.1f}, {high:+.1f}]"
+
+
+def anchor_comparison(rows: Rows, tasks: list[str], agents: list[str], variant: str,
+                      env_steps: int, anchors: dict[str, dict[str, Anchor]],
+                      anchor: str = "sac") -> str:
     """Markdown: each agent's mean minus the `anchor` agent's published mean, with its 95%
-    Welch interval: an interval that holds 0 is a difference 3 seeds cannot resolve."""
+    Welch interval: an interval that holds 0 is a difference our seeds cannot resolve."""
     lines = [f"| task | {' | '.join(f'{a} - {anchor} (published)' for a in agents)} |",
              "|" + "---|" * (len(agents) + 1)]
     for task in tasks:
         cells = [task]
         for agent in agents:
-            returns = np.array(list(final_returns(root, task, agent, env_steps).values()))
+            returns = np.array(list(final_returns(rows, task, (agent, variant),
+                                                  env_steps).values()))
             if len(returns) < 2 or anchor not in anchors.get(task, {}):
                 cells.append("-")
                 continue
-            diff, low, high = welch_interval(returns, anchors[task][anchor])
-            cells.append(f"{diff:+.1f} [{low:+.1f}, {high:+.1f}]")
+            cells.append(_interval(*welch_interval(returns, anchors[task][anchor])))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def exploration_comparison(root: str, tasks: list[str], env_steps: int, greedy: str = "gac",
-                           plain: str = "sac") -> str:
-    """Markdown: `greedy` minus `plain` trained with the same config, with the 95% Welch interval
-    over both agents' seeds: whether GAC's exploration beats plain exploration on that critic."""
-    lines = [f"| task | {greedy} - {plain} (ours, same config) |", "|---|---|"]
+def differences(rows: Rows, tasks: list[str], pairs: list[tuple[Cell, Cell]],
+                env_steps: int) -> str:
+    """Markdown: for each pair (a, b), a's mean minus b's with the 95% Welch interval over both
+    seed sets, per task; then both means over the tasks and a's relative to b's."""
+    def name(cell: Cell) -> str:
+        return f"{cell[0]} ({cell[1]})"
+
+    lines = ["| task | " + " | ".join(f"{name(a)} - {name(b)}" for a, b in pairs) + " |",
+             "|" + "---|" * (len(pairs) + 1)]
+    means: list[list[tuple[float, float]]] = [[] for _ in pairs]
     for task in tasks:
-        ours = np.array(list(final_returns(root, task, greedy, env_steps).values()))
-        other = np.array(list(final_returns(root, task, plain, env_steps).values()))
-        if len(ours) < 2 or len(other) < 2:
-            lines.append(f"| {task} | - |")
-            continue
-        diff, low, high = welch_interval(ours, (other.mean(), other.std(ddof=1), len(other)))
-        lines.append(f"| {task} | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |")
+        cells = [task]
+        for i, (a, b) in enumerate(pairs):
+            ours = np.array(list(final_returns(rows, task, a, env_steps).values()))
+            other = np.array(list(final_returns(rows, task, b, env_steps).values()))
+            if len(ours) < 2 or len(other) < 2:
+                cells.append("-")
+                continue
+            means[i].append((ours.mean(), other.mean()))
+            cells.append(_interval(*welch_interval(
+                ours, (other.mean(), other.std(ddof=1), len(other)))))
+        lines.append("| " + " | ".join(cells) + " |")
+    if len(tasks) > 1:
+        cells = [f"mean over the {len(tasks)} tasks"]
+        for pair_means in means:
+            if len(pair_means) < len(tasks):
+                cells.append("-")
+                continue
+            mean_a, mean_b = np.mean(pair_means, axis=0)
+            cells.append(f"{mean_a:.1f} against {mean_b:.1f} "
+                         f"({100 * (mean_a / mean_b - 1):+.1f}%)")
+        lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
-def table(root: str, tasks: list[str], agents: list[str], env_steps: int,
-          anchors: dict[str, dict[str, Anchor]], config_name: str = "base") -> str:
+def table(rows: Rows, tasks: list[str], agents: list[str], variant: str, env_steps: int,
+          anchors: dict[str, dict[str, Anchor]]) -> str:
     """Markdown: ours (mean ± population std over seeds, then each seed) and the anchors, per
     task; then each agent's mean over the tasks once every task has a finished run."""
     sources = sorted({a for per_task in anchors.values() for a in per_task})
-    ours = "ours" if config_name == "base" else f"ours, {config_name}"
+    ours = "ours" if variant == "base" else f"ours, {variant}"
     head = ["task", *[f"{a} ({ours})" for a in agents], *[f"{s} (published)" for s in sources]]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     task_means: dict[str, list[float]] = {agent: [] for agent in agents}
     for task in tasks:
         cells = [task]
         for agent in agents:
-            returns = final_returns(root, task, agent, env_steps)
+            returns = final_returns(rows, task, (agent, variant), env_steps)
             if returns:
                 r = np.array(list(returns.values()))
                 seeds = ", ".join(f"{v:.0f}" for _, v in sorted(returns.items()))

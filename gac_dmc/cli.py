@@ -7,6 +7,8 @@ from typing import Callable
 
 from absl import flags
 
+from gac_dmc.config import ConfigError
+
 
 def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
     """An absl flags_parser that turns any flag or config-override error into one line."""
@@ -22,3 +24,17 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
             sys.exit(f"{prog}: error: {message}")
 
     return parse
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'0-2,7' -> [0, 1, 2, 7]."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            low, _, high = part.partition("-")
+            seeds += range(int(low), int(high or low) + 1)
+    except ValueError:
+        raise ConfigError(f"--seeds={text!r} is not a list of seeds like 0-4 or 0,2,7") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds={text!r} must name distinct non-negative seeds")
+    return seeds

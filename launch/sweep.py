@@ -18,7 +18,7 @@ import time
 
 from absl import app, flags, logging
 
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import one_line_flags_parser, parse_seeds
 from gac_dmc.config import ConfigError, validate
 from gac_dmc.run_status import run_status
 
@@ -58,28 +58,16 @@ class Run:
     eval_command: tuple[str, ...]
 
 
-def parse_seeds(text: str) -> list[int]:
-    """'0-2,7' -> [0, 1, 2, 7]."""
-    seeds: list[int] = []
-    try:
-        for part in text.split(","):
-            low, _, high = part.partition("-")
-            seeds += range(int(low), int(high or low) + 1)
-    except ValueError:
-        raise ConfigError(f"--seeds={text!r} is not a list of seeds like 0-4 or 0,2,7") from None
-    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"--seeds={text!r} must name distinct non-negative seeds")
-    return seeds
-
-
 def load_config(config_file: str, overrides: list[str]):
     """The config exactly as gac_dmc.train will see it, parsed by the same ml_collections flag."""
     from ml_collections import config_flags
 
+    argv = ["sweep", f"--config={config_file}", *overrides]
     values = flags.FlagValues()
-    config_flags.DEFINE_config_file("config", None, flag_values=values)
+    # sys_argv: ml_collections registers the override flags from it, not from the parsed list.
+    config_flags.DEFINE_config_file("config", None, flag_values=values, sys_argv=argv)
     try:
-        values(["sweep", f"--config={config_file}", *overrides])
+        values(argv)
     except (flags.Error, AttributeError, KeyError, ValueError, TypeError, OSError) as e:
         raise ConfigError(f"bad config or override: {' '.join(str(e).split())}") from None
     return values.config

@@ -1,4 +1,3 @@
-import json
 import os
 import subprocess
 import sys
@@ -12,13 +11,18 @@ sys.path.insert(0, os.path.join(REPO, "bench"))
 import learning_table as learning  # noqa: E402  (flag-free: bench/learning.py defines --config)
 
 
+def _row(task: str, agent: str, seed: int, env_steps: int, value: float,
+         variant: str = "base") -> dict:
+    return {"benchmark": "learning", "task": task, "agent": agent, "variant": variant,
+            "seed": seed, "env_steps": env_steps, "eval_return": value, "eval_return_std": 0.0,
+            "num_episodes": 10, "commit": "abc"}
+
+
 def test_table_puts_each_seed_beside_the_anchors(tmp_path):
-    for seed, value in ((0, 700.0), (1, 800.0)):
-        eval_dir = tmp_path / "walker-walk" / "gac" / f"seed{seed}" / "eval"
-        eval_dir.mkdir(parents=True)
-        rows = [{"step": 90000, "status": "ok", "return_mean": 1.0},
-                {"step": 100000, "status": "ok", "return_mean": value}]
-        (eval_dir / "scores.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    rows = [_row("walker-walk", "gac", seed, step, value)
+            for seed, value in ((0, 700.0), (1, 800.0))
+            for step, value in ((90000, 1.0), (100000, value))]
+    rows.append(_row("walker-walk", "sac", 0, 100000, 5.0, variant="other"))
     csv_path = tmp_path / "anchors.csv"  # the columns of ../shared/anchors/dmc_returns.csv
     csv_path.write_text(
         "source,agent,task,env_steps,mean_return,std_return,n_seeds,action_repeat,notes\n"
@@ -26,24 +30,26 @@ def test_table_puts_each_seed_beside_the_anchors(tmp_path):
         "SAC (x),sac,walker-walk,50000,500.0,10.0,10,2,env steps\n"
         '"BRO, 2 updates/step",bro,walker-walk,100000,952.8,32.1,10,1,"no repeat, env steps"\n')
     anchors = learning.read_anchors(str(csv_path), 100000)
-    text = learning.table(str(tmp_path), ["walker-walk"], ["gac", "sac"], 100000, anchors)
+    text = learning.table(rows, ["walker-walk"], ["gac", "sac"], "base", 100000, anchors)
     header, _, row = text.splitlines()
     assert header.startswith("| task | gac (ours) | sac (ours) |") and "sac (published)" in header
-    assert "**750.0** ± 50.0 (2: 700, 800)" in row and "not finished" in row
+    assert "**750.0** ± 50.0 (2: 700, 800)" in row and "not finished" in row  # not variant other
     assert "782.8 ± 119.9 (10)" in row and "952.8 ± 32.1 (10)" in row  # only the 100k rows
     assert "500.0" not in row
-    two_tasks = learning.table(str(tmp_path), ["walker-walk", "walker-run"], ["gac"], 100000, {})
+    two_tasks = learning.table(rows, ["walker-walk", "walker-run"], ["gac"], "base", 100000, {})
     assert two_tasks.splitlines()[-1] == "| mean over the 2 tasks | - |"
-    (tmp_path / "walker-run" / "gac" / "seed0" / "eval").mkdir(parents=True)
-    (tmp_path / "walker-run" / "gac" / "seed0" / "eval" / "scores.jsonl").write_text(
-        json.dumps({"step": 100000, "status": "ok", "return_mean": 250.0}) + "\n")
-    two_tasks = learning.table(str(tmp_path), ["walker-walk", "walker-run"], ["gac"], 100000, {})
+    rows.append(_row("walker-run", "gac", 0, 100000, 250.0))
+    two_tasks = learning.table(rows, ["walker-walk", "walker-run"], ["gac"], "base", 100000, {})
     assert two_tasks.splitlines()[-1] == "| mean over the 2 tasks | **500.0** |"
+    named = learning.table(rows, ["walker-walk"], ["sac"], "other", 100000, {})
+    assert named.splitlines()[0] == "| task | sac (ours, other) |"
 
 
 def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     script = os.path.join(REPO, "bench", "learning.py")
-    common = ["--config=configs/gac_plus.py", f"--root={tmp_path}", "--tasks=walker-run"]
+    common = ["--config=configs/gac_plus.py", f"--root={tmp_path / 'runs'}",
+              "--tasks=walker-run", f"--results={tmp_path / 'learning.csv'}",
+              "--override=--config.agent.critic_width=64"]
     dry = subprocess.run([sys.executable, script, *common, "--dry_run"], capture_output=True,
                          text=True, cwd=REPO, timeout=120)
     assert dry.returncode == 0, dry.stderr
@@ -51,10 +57,11 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     assert "--config.num_env_steps=100000" in dry.stdout and not os.listdir(tmp_path)
     table = subprocess.run([sys.executable, script, *common, "--table_only"],
                            capture_output=True, text=True, cwd=REPO, timeout=120)
-    assert "| task | gac (ours, gac_plus) | sac (ours, gac_plus) |" in table.stdout, table.stderr
+    assert ("| task | gac (ours, gac_plus agent.critic_width=64) | "
+            "sac (ours, gac_plus agent.critic_width=64) |") in table.stdout, table.stderr
 
 
-def test_anchor_comparison_is_welchs_interval(tmp_path):
+def test_anchor_comparison_is_welchs_interval():
     from scipy import stats
 
     ours = np.array([406.0, 364.0, 160.0])
@@ -66,35 +73,82 @@ def test_anchor_comparison_is_welchs_interval(tmp_path):
                                        equal_var=False).pvalue
         d, lo, hi = learning.welch_interval(ours + shift, anchor)
         assert (lo <= 0 <= hi) == (p >= 0.05)
-    for seed, value in enumerate(ours):
-        eval_dir = tmp_path / "cheetah-run" / "gac" / f"seed{seed}" / "eval"
-        eval_dir.mkdir(parents=True)
-        (eval_dir / "scores.jsonl").write_text(
-            json.dumps({"step": 100000, "status": "ok", "return_mean": value}) + "\n")
-    text = learning.anchor_comparison(str(tmp_path), ["cheetah-run", "walker-run"], ["gac"],
+    rows = [_row("cheetah-run", "gac", seed, 100000, value) for seed, value in enumerate(ours)]
+    text = learning.anchor_comparison(rows, ["cheetah-run", "walker-run"], ["gac"], "base",
                                       100000, {"cheetah-run": {"sac": anchor}})
-    rows = text.splitlines()
-    assert rows[0] == "| task | gac - sac (published) |"
-    assert rows[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
-    assert rows[3] == "| walker-run | - |"
+    lines = text.splitlines()
+    assert lines[0] == "| task | gac - sac (published) |"
+    assert lines[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
+    assert lines[3] == "| walker-run | - |"
 
 
-def test_exploration_comparison_is_welchs_test_between_our_agents(tmp_path):
+def test_differences_are_welchs_test_between_two_cells():
     from scipy import stats
 
     returns = {"gac": [503.0, 420.0, 516.0], "sac": [326.0, 192.0, 259.0]}
-    for agent, values in returns.items():
-        for seed, value in enumerate(values):
-            eval_dir = tmp_path / "cheetah-run" / agent / f"seed{seed}" / "eval"
-            eval_dir.mkdir(parents=True)
-            (eval_dir / "scores.jsonl").write_text(
-                json.dumps({"step": 100000, "status": "ok", "return_mean": value}) + "\n")
-    rows = learning.exploration_comparison(str(tmp_path), ["cheetah-run", "walker-run"],
-                                           100000).splitlines()
-    assert rows[0] == "| task | gac - sac (ours, same config) |"
+    rows = [_row(task, agent, seed, 100000, value + (task == "walker-run") * 100)
+            for task in ("cheetah-run", "walker-run")
+            for agent, values in returns.items() for seed, value in enumerate(values)]
+    lines = learning.differences(rows[:6] + rows[6:8], ["cheetah-run", "walker-run"],
+                                 [(("gac", "base"), ("sac", "base"))], 100000).splitlines()
+    assert lines[0] == "| task | gac (base) - sac (base) |"
     gac, sac = np.array(returns["gac"]), np.array(returns["sac"])
     low, high = stats.ttest_ind(gac, sac, equal_var=False).confidence_interval(0.95)
     diff = gac.mean() - sac.mean()
-    assert rows[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
+    assert lines[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
     assert low > 0  # these seeds resolve the difference
-    assert rows[3] == "| walker-run | - |"
+    assert lines[3] == "| walker-run | - |"  # one sac seed is not enough
+    assert lines[4] == "| mean over the 2 tasks | - |"
+    lines = learning.differences(rows, ["cheetah-run", "walker-run"],
+                                 [(("gac", "base"), ("sac", "base"))], 100000).splitlines()
+    both = (gac.mean() + 100, sac.mean() + 100)
+    mean_a, mean_b = (gac.mean() + both[0]) / 2, (sac.mean() + both[1]) / 2
+    assert lines[4] == (f"| mean over the 2 tasks | {mean_a:.1f} against {mean_b:.1f} "
+                        f"({100 * (mean_a / mean_b - 1):+.1f}%) |")
+
+
+def _load_config(config_file: str, overrides: list[str]):
+    from absl import flags
+    from ml_collections import config_flags
+
+    argv = ["test", f"--config={config_file}", *overrides]
+    values = flags.FlagValues()
+    config_flags.DEFINE_config_file("config", None, flag_values=values, sys_argv=argv)
+    values(argv)
+    return values.config
+
+
+def test_results_csv_holds_every_committed_run_folder():
+    """Each committed run folder's evaluations are in bench/results/learning.csv with the same
+    numbers, under the one variant whose config file and overrides give exactly its config."""
+    from gac_dmc import results
+    from gac_dmc.train import config_differences, config_to_dict
+    from gac_dmc.workdir import read_json
+
+    rows = results.read(os.path.join(REPO, "bench", "results", "learning.csv"))
+    assert rows
+    checked = 0
+    for dirpath, _, files in sorted(os.walk(os.path.join(REPO, "bench", "results"))):
+        if "DONE" not in files:
+            continue
+        saved = read_json(os.path.join(dirpath, "config.json"))
+        task, agent, seed = saved["task"], saved["agent"]["name"], saved["seed"]
+        mine = {r["variant"] for r in results.select(rows, task=task, agent=agent, seed=seed)}
+        matching = []
+        for variant in mine:
+            stem, *overrides = variant.split(" ")
+            config = _load_config(os.path.join(REPO, "configs", f"{stem}.py"), [
+                *(f"--config.{o}" for o in overrides), f"--config.task={task}",
+                f"--config.agent.name={agent}", f"--config.seed={seed}",
+                "--config.num_env_steps=100000", "--config.eval_interval=10000",
+                "--config.checkpoint_interval=10000"])
+            if not config_differences(saved, config_to_dict(config)):
+                matching.append(variant)
+        assert len(matching) == 1, (dirpath, mine)
+        expected = results.run_rows(dirpath, "learning", matching[0], "-")
+        found = results.select(rows, task=task, agent=agent, seed=seed, variant=matching[0])
+        drop = ("commit",)
+        assert [{k: v for k, v in r.items() if k not in drop} for r in found] == \
+            [{k: v for k, v in r.items() if k not in drop} for r in expected]
+        checked += len(found)
+    assert checked == len(rows) == 792

@@ -1,0 +1,113 @@
+"""Tidy benchmark results: one CSV row per evaluation, the form in which results are committed.
+
+A row names the benchmark, the run (task, agent, variant, seed), the evaluation (env steps, mean
+and std of the episode returns, episodes) and the commit of gac_dmc that produced it. Run folders
+stay local; these rows are what tables, plots and comparisons read once the folders are gone.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+from typing import Any, Iterable
+
+from gac_dmc.metrics import read_rows
+from gac_dmc.workdir import RunPaths, read_json
+
+COLUMNS = ("benchmark", "task", "agent", "variant", "seed", "env_steps", "eval_return",
+           "eval_return_std", "num_episodes", "commit")
+KEY = ("benchmark", "task", "agent", "variant", "seed", "env_steps")  # one row per evaluation
+_TYPES = {"seed": int, "env_steps": int, "eval_return": float, "eval_return_std": float,
+          "num_episodes": int}
+
+
+class ResultsError(ValueError):
+    """A results file or row that cannot be used; its message is one line saying what to do."""
+
+
+def variant_name(config_file: str, overrides: Iterable[str]) -> str:
+    """'gac_plus agent.bf16=true agent.critic_width=256': the config file's name and the overrides
+    (sorted, without --config.) that distinguish a run from that file's defaults."""
+    stem = os.path.splitext(os.path.basename(config_file.partition(":")[0]))[0]
+    return " ".join([stem, *sorted(o.removeprefix("--config.") for o in overrides)])
+
+
+def read(path: str) -> list[dict[str, Any]]:
+    """All rows of a results CSV, typed; a missing file has none."""
+    if not os.path.exists(path):
+        return []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = set(COLUMNS) - set(reader.fieldnames or ())
+        if missing:
+            raise ResultsError(f"{path} is not a results CSV: it lacks the columns "
+                               f"{', '.join(sorted(missing))}")
+        rows = []
+        for line, raw in enumerate(reader, start=2):
+            try:
+                rows.append({k: _TYPES.get(k, str)(raw[k]) for k in COLUMNS})
+            except (TypeError, ValueError):
+                raise ResultsError(f"{path}:{line} is not a valid row ({raw}); fix or delete "
+                                   "that line") from None
+    return rows
+
+
+def run_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[dict[str, Any]]:
+    """The rows of one run folder: each successfully scored policy checkpoint, in step order."""
+    paths = RunPaths(workdir)
+    config = read_json(paths.config)
+    scores = sorted((r for r in read_rows(paths.eval_scores) if r.get("status") == "ok"),
+                    key=lambda r: r["step"])
+    return [{"benchmark": benchmark, "task": config["task"], "agent": config["agent"]["name"],
+             "variant": variant, "seed": int(config["seed"]), "env_steps": int(r["step"]),
+             "eval_return": float(r["return_mean"]), "eval_return_std": float(r["return_std"]),
+             "num_episodes": int(r["num_episodes"]), "commit": commit} for r in scores]
+
+
+def _key(row: dict[str, Any]) -> tuple:
+    return tuple(row[k] for k in KEY)
+
+
+def append(path: str, new_rows: Iterable[dict[str, Any]]) -> int:
+    """Adds the rows not yet in `path` and returns how many; the file stays sorted by run and step
+    and is replaced atomically. A row already there with another return is refused."""
+    rows = {_key(r): r for r in read(path)}
+    added = 0
+    for row in new_rows:
+        old = rows.get(_key(row))
+        if old is None:
+            rows[_key(row)] = row
+            added += 1
+        elif old["eval_return"] != row["eval_return"]:
+            raise ResultsError(
+                f"{path} already has {row['task']} {row['agent']} seed {row['seed']} of variant "
+                f"{row['variant']!r} at {row['env_steps']} env steps with return "
+                f"{old['eval_return']!r}, not {row['eval_return']!r}: a rerun of the same run "
+                "must reproduce it; give a new run its own variant name")
+    if added:
+        tmp = path + ".tmp"
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(tmp, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+            writer.writeheader()
+            writer.writerows(rows[key] for key in sorted(rows))  # str(float) round-trips
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    return added
+
+
+def select(rows: Iterable[dict[str, Any]], **equal: Any) -> list[dict[str, Any]]:
+    """The rows whose fields equal the given values (a list or tuple value: any of them)."""
+    def matches(row: dict[str, Any]) -> bool:
+        return all(row[k] in v if isinstance(v, (list, tuple)) else row[k] == v
+                   for k, v in equal.items())
+    return [r for r in rows if matches(r)]
+
+
+def curves(rows: Iterable[dict[str, Any]]) -> dict[tuple, dict[int, float]]:
+    """(benchmark, task, agent, variant, seed) -> {env steps: evaluation return}."""
+    out: dict[tuple, dict[int, float]] = {}
+    for row in rows:
+        out.setdefault(_key(row)[:-1], {})[row["env_steps"]] = row["eval_return"]
+    return out
