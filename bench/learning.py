@@ -134,7 +134,8 @@ def main(argv: list[str]) -> None:
                 record(commit())
         else:
             run_grid()
-        rows = results.read(_RESULTS.value)
+        rows = results.select(results.read(_RESULTS.value), benchmark=_BENCHMARK.value,
+                              seed=parse_seeds(_SEEDS.value))
     except (results.ResultsError, ConfigError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
     steps, tasks, agents = _ENV_STEPS.value, _TASKS.value, _AGENTS.value

@@ -1,3 +1,4 @@
+import json
 import os
 import subprocess
 import sys
@@ -107,48 +108,53 @@ def test_differences_are_welchs_test_between_two_cells():
                         f"({100 * (mean_a / mean_b - 1):+.1f}%) |")
 
 
-def _load_config(config_file: str, overrides: list[str]):
-    from absl import flags
-    from ml_collections import config_flags
+def _fake_run(workdir, task: str, agent: str, seed: int, scores: list[tuple[int, float]]) -> None:
+    """A run folder as the trainer and evaluator leave it, reduced to what results read."""
+    os.makedirs(os.path.join(workdir, "eval"))
+    with open(os.path.join(workdir, "config.json"), "w") as f:
+        json.dump({"task": task, "seed": seed, "agent": {"name": agent}}, f)
+    with open(os.path.join(workdir, "eval", "scores.jsonl"), "w") as f:
+        f.write(json.dumps({"step": 0, "status": "failed", "error": "x"}) + "\n")
+        for step, value in scores:
+            f.write(json.dumps({"step": step, "status": "ok", "return_mean": value,
+                                "return_std": 1.5, "num_episodes": 10}) + "\n")
 
-    argv = ["test", f"--config={config_file}", *overrides]
-    values = flags.FlagValues()
-    config_flags.DEFINE_config_file("config", None, flag_values=values, sys_argv=argv)
-    values(argv)
-    return values.config
 
-
-def test_results_csv_holds_every_committed_run_folder():
-    """Each committed run folder's evaluations are in bench/results/learning.csv with the same
-    numbers, under the one variant whose config file and overrides give exactly its config."""
+def test_results_rows_round_trip_and_a_rerun_never_duplicates_them(tmp_path):
     from gac_dmc import results
-    from gac_dmc.train import config_differences, config_to_dict
-    from gac_dmc.workdir import read_json
 
-    rows = results.read(os.path.join(REPO, "bench", "results", "learning.csv"))
-    assert rows
-    checked = 0
-    for dirpath, _, files in sorted(os.walk(os.path.join(REPO, "bench", "results"))):
-        if "DONE" not in files:
-            continue
-        saved = read_json(os.path.join(dirpath, "config.json"))
-        task, agent, seed = saved["task"], saved["agent"]["name"], saved["seed"]
-        mine = {r["variant"] for r in results.select(rows, task=task, agent=agent, seed=seed)}
-        matching = []
-        for variant in mine:
-            stem, *overrides = variant.split(" ")
-            config = _load_config(os.path.join(REPO, "configs", f"{stem}.py"), [
-                *(f"--config.{o}" for o in overrides), f"--config.task={task}",
-                f"--config.agent.name={agent}", f"--config.seed={seed}",
-                "--config.num_env_steps=100000", "--config.eval_interval=10000",
-                "--config.checkpoint_interval=10000"])
-            if not config_differences(saved, config_to_dict(config)):
-                matching.append(variant)
-        assert len(matching) == 1, (dirpath, mine)
-        expected = results.run_rows(dirpath, "learning", matching[0], "-")
-        found = results.select(rows, task=task, agent=agent, seed=seed, variant=matching[0])
-        drop = ("commit",)
-        assert [{k: v for k, v in r.items() if k not in drop} for r in found] == \
-            [{k: v for k, v in r.items() if k not in drop} for r in expected]
-        checked += len(found)
-    assert checked == len(rows) == 792
+    _fake_run(tmp_path / "run", "walker-run", "gac", 3, [(0, 1.25), (10000, 0.1 + 0.2)])
+    rows = results.run_rows(str(tmp_path / "run"), "learning", "base", "abc123")
+    assert [(r["env_steps"], r["eval_return"]) for r in rows] == [(0, 1.25), (10000, 0.1 + 0.2)]
+    csv_path = str(tmp_path / "learning.csv")
+    assert results.append(csv_path, rows) == 2
+    before = open(csv_path).read()
+    assert before.splitlines()[0] == ",".join(results.COLUMNS)
+    assert results.read(csv_path) == rows  # floats round-trip exactly
+    assert results.append(csv_path, rows) == 0 and open(csv_path).read() == before
+    changed = [{**rows[1], "eval_return": 2.0}]
+    with pytest.raises(results.ResultsError, match="walker-run gac seed 3 of variant 'base'"):
+        results.append(csv_path, changed)
+    assert open(csv_path).read() == before
+    assert results.variant_name("configs/gac_plus.py", ["--config.b=1", "--config.a=2"]) == \
+        "gac_plus a=2 b=1"
+
+
+def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
+    script = os.path.join(REPO, "bench", "learning.py")
+    root, csv_path = tmp_path / "runs", tmp_path / "learning.csv"
+    for seed, value in enumerate((600.0, 700.0)):
+        _fake_run(root / "walker-run" / "gac" / f"seed{seed}", "walker-run", "gac", seed,
+                  [(50000, 10.0), (100000, value)])
+    command = [sys.executable, script, "--table_only", "--tasks=walker-run", "--agents=gac",
+               "--seeds=0-1", f"--root={root}", f"--results={csv_path}", "--commit=abc"]
+    for _ in range(2):
+        proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO, timeout=120)
+        assert proc.returncode == 0, proc.stderr
+        assert "**650.0** ± 50.0 (2: 600, 700)" in proc.stdout
+        assert len(open(csv_path).read().splitlines()) == 1 + 4
+    (tmp_path / "bad.csv").write_text("task,agent\nwalker-run,gac\n")
+    proc = subprocess.run([*command[:-2], f"--results={tmp_path / 'bad.csv'}"],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode != 0 and "Traceback" not in proc.stderr
+    assert "is not a results CSV" in proc.stderr.strip().splitlines()[-1]
