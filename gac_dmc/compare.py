@@ -1,4 +1,4 @@
-"""Comparison report: `python -m gac_dmc.compare <root>` -> <root>/compare/comparison.{md,png}.
+"""Comparison report: `python -m gac_dmc.compare <root or results CSV>` -> comparison.{md,png}.
 
 Per task and agent, across seeds: the final evaluation return (last scored checkpoint) and the
 area under the evaluation curve (mean return over training), each as an interquartile mean with a
@@ -15,23 +15,23 @@ import numpy as np
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.metrics import read_rows
-from gac_dmc.plot import find_runs, run_labels
+from gac_dmc.curves import Groups, load_groups
+from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci, interquartile_mean
-from gac_dmc.workdir import RunPaths
 
-_OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "Where to write; default <root>/compare.")
+_OUTPUT_DIR = flags.DEFINE_string(
+    "output_dir", None, "Where to write; default <root>/compare, or <csv name>_compare/.")
+_VARIANTS = flags.DEFINE_multi_string(
+    "variant", [], "Only these variants of a results CSV's rows (repeat the flag); default all.")
 
 
-def run_scores(run: str) -> tuple[float, float, int] | None:
-    """(final return, area under the curve per env step, final step) of a scored run."""
-    rows = sorted((r for r in read_rows(RunPaths(run).eval_scores) if r.get("status") == "ok"),
-                  key=lambda r: r["step"])
-    if not rows:
+def run_scores(curve: dict[int, float]) -> tuple[float, float, int] | None:
+    """(final return, area under the curve per env step, final step) of one run's evaluations."""
+    if not curve:
         return None
-    steps = np.array([r["step"] for r in rows], dtype=np.float64)
-    returns = np.array([r["return_mean"] for r in rows])
-    auc = returns[0] if len(rows) == 1 else np.trapezoid(returns, steps) / (steps[-1] - steps[0])
+    steps = np.array(sorted(curve), dtype=np.float64)
+    returns = np.array([curve[s] for s in sorted(curve)])
+    auc = returns[0] if len(steps) == 1 else np.trapezoid(returns, steps) / (steps[-1] - steps[0])
     return float(returns[-1]), float(auc), int(steps[-1])
 
 
@@ -40,20 +40,18 @@ def _cell(values: np.ndarray) -> str:
     return f"{interquartile_mean(values):.1f} [{low:.1f}, {high:.1f}]"
 
 
-def report(runs: list[str], output_dir: str) -> str:
+def report(curves: Groups, output_dir: str) -> str:
     """Writes comparison.md and comparison.png; returns the Markdown."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    labels = run_labels(runs)
     groups: dict[str, dict[str, list]] = collections.defaultdict(lambda: collections.defaultdict(list))
-    for run in runs:
-        scores = run_scores(run)
-        if scores is not None:
-            task, label = labels[run]
-            groups[task][label].append(scores)
+    for task, labels in curves.items():
+        for label, runs in labels.items():
+            for scores in filter(None, (run_scores(c["eval"]) for c in runs)):
+                groups[task][label].append(scores)
     lines = ["| task | agent | runs | final step | final return IQM [95% CI] | "
              "AUC IQM [95% CI] |", "|---|---|---|---|---|---|"]
     tasks = sorted(groups)
@@ -97,14 +95,20 @@ def report(runs: list[str], output_dir: str) -> str:
 def main(argv: list[str]) -> None:
     logging.set_verbosity(logging.WARNING)
     if len(argv) != 2:
-        sys.exit("gac_dmc.compare: error: give one root folder that holds runs")
-    root = argv[1]
-    if not os.path.isdir(root):
-        sys.exit(f"gac_dmc.compare: error: no such folder: {root}")
-    runs = [r for r in find_runs([root]) if run_scores(r) is not None]
-    if not runs:
-        sys.exit(f"gac_dmc.compare: error: no evaluated runs under {root}; run gac_dmc.evaluate")
-    print(report(runs, _OUTPUT_DIR.value or os.path.join(root, "compare")))
+        sys.exit("gac_dmc.compare: error: give one root folder that holds runs, or a results CSV")
+    source = argv[1]
+    if not (os.path.isdir(source) or source.endswith(".csv") and os.path.isfile(source)):
+        sys.exit(f"gac_dmc.compare: error: no such folder or results CSV: {source}")
+    try:
+        groups = load_groups([source], _VARIANTS.value)
+    except ResultsError as e:
+        sys.exit(f"gac_dmc.compare: error: {e}")
+    if not any(run_scores(c["eval"]) for labels in groups.values() for runs in labels.values()
+               for c in runs):
+        sys.exit(f"gac_dmc.compare: error: no evaluated runs in {source}; run gac_dmc.evaluate")
+    default = (os.path.splitext(source)[0] + "_compare" if source.endswith(".csv")
+               else os.path.join(source, "compare"))
+    print(report(groups, _OUTPUT_DIR.value or default))
 
 
 if __name__ == "__main__":

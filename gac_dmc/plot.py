@@ -1,64 +1,30 @@
-"""Learning curves as PNG: `python -m gac_dmc.plot <workdirs or a root> [--output=curves.png]`.
+"""Learning curves as PNG: `python -m gac_dmc.plot <workdirs, roots or results CSVs> [--output=...]`.
 
-One row of panels per task: evaluation return (deterministic policy, from eval/scores.jsonl) and
-exploration return (training episodes, from metrics/train.jsonl) against env steps; one line per
-agent, the mean across seeds with a 95% bootstrap interval when several runs share agent and task.
+One row of panels per task: evaluation return (deterministic policy, from eval/scores.jsonl or a
+results CSV) and, for run folders, exploration return (training episodes, metrics/train.jsonl)
+against env steps; one line per agent (and variant), the mean across seeds with a 95% bootstrap
+interval when several runs share it; published anchors (--anchors) as points at their step counts.
 """
 
 from __future__ import annotations
 
-import collections
 import os
 import sys
-from typing import Iterable
 
 import numpy as np
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.config import complete_saved
-from gac_dmc.metrics import read_rows
+from gac_dmc.curves import Anchors, Groups, find_runs, load_groups, read_anchors
+from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci
-from gac_dmc.workdir import RunPaths, read_json
 
 _OUTPUT = flags.DEFINE_string(
-    "output", None, "PNG to write; default <the one path given>/plots/learning_curves.png.")
-
-
-def find_runs(paths: Iterable[str]) -> list[str]:
-    """Run folders (those with a config.json) at or below each path, sorted."""
-    runs = set()
-    for path in paths:
-        for root, dirs, files in os.walk(path):
-            if "config.json" in files:
-                runs.add(os.path.abspath(root))
-                dirs.clear()  # a run holds no runs
-    return sorted(runs)
-
-
-def run_labels(runs: list[str]) -> dict[str, tuple[str, str]]:
-    """run -> (task, label): the agent name, plus the agent fields in which runs of that agent
-    differ from each other (so a GAC ablation is its own line, not averaged into GAC)."""
-    configs = {run: complete_saved(read_json(RunPaths(run).config)) for run in runs}
-    by_agent = collections.defaultdict(list)
-    for run, config in configs.items():
-        by_agent[config["agent"]["name"]].append(config["agent"])
-    labels = {}
-    for run, config in configs.items():
-        agent = config["agent"]
-        varying = sorted(k for k in agent if k != "name" and
-                         len({repr(a.get(k)) for a in by_agent[agent["name"]]}) > 1)
-        suffix = ",".join(f"{k}={agent[k]}" for k in varying)
-        labels[run] = (config["task"], f"{agent['name']}({suffix})" if suffix else agent["name"])
-    return labels
-
-
-def run_curves(run: str) -> dict[str, dict[int, float]]:
-    """{"eval": {step: return}, "explore": {step: return}} of one run."""
-    paths = RunPaths(run)
-    return {"eval": {r["step"]: r["return_mean"] for r in read_rows(paths.eval_scores)
-                     if r.get("status") == "ok"},
-            "explore": {r["step"]: r["episode_return"] for r in read_rows(paths.train_metrics)}}
+    "output", None, "PNG to write; default <the one folder given>/plots/learning_curves.png.")
+_VARIANTS = flags.DEFINE_multi_string(
+    "variant", [], "Only these variants of a results CSV's rows (repeat the flag); default all.")
+_ANCHORS = flags.DEFINE_string(
+    "anchors", None, "Published returns to mark, e.g. ../shared/anchors/dmc_returns.csv.")
 
 
 def aggregate(curves: list[dict[int, float]]) -> tuple[np.ndarray, ...]:
@@ -74,36 +40,49 @@ def aggregate(curves: list[dict[int, float]]) -> tuple[np.ndarray, ...]:
     return np.array(steps), np.array(mean), np.array(low), np.array(high)
 
 
-def plot(runs: list[str], output: str) -> None:
+def plot(groups: Groups, output: str, anchors: Anchors | None = None) -> None:
     """Draws every task's panels into one PNG, written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    groups: dict[str, dict[str, list]] = collections.defaultdict(lambda: collections.defaultdict(list))
-    for run, (task, label) in run_labels(runs).items():
-        groups[task][label].append(run_curves(run))
     tasks = sorted(groups)
-    fig, axes = plt.subplots(len(tasks), 2, figsize=(11, 3.6 * len(tasks)), squeeze=False)
+    kinds = [("eval", "evaluation return")]
+    if any("explore" in c for labels in groups.values() for curves in labels.values() for c in curves):
+        kinds.append(("explore", "exploration return"))
+    fig, axes = plt.subplots(len(tasks), len(kinds), figsize=(8 * len(kinds), 3.6 * len(tasks)),
+                             squeeze=False)
     for row, task in enumerate(tasks):
-        for col, (kind, title) in enumerate((("eval", "evaluation return"),
-                                             ("explore", "exploration return"))):
+        for col, (kind, title) in enumerate(kinds):
             ax = axes[row, col]
-            for agent in sorted(groups[task]):
-                runs_of_agent = [c[kind] for c in groups[task][agent]]
-                steps, mean, low, high = aggregate(runs_of_agent)
+            for label in sorted(groups[task]):
+                curves = [c[kind] for c in groups[task][label] if kind in c]
+                steps, mean, low, high = aggregate(curves)
                 if len(steps) == 0:
                     continue
-                line, = ax.plot(steps, mean, label=f"{agent} (n={len(runs_of_agent)})")
-                if len(runs_of_agent) > 1:
+                line, = ax.plot(steps, mean, label=f"{label} (n={len(curves)})")
+                if len(curves) > 1:
                     ax.fill_between(steps, low, high, color=line.get_color(), alpha=0.2)
+            if kind == "eval" and anchors and ax.lines:
+                last = max(max(line.get_xdata()) for line in ax.lines)
+                published = sorted(anchors.get(task, {}).items())
+                for i, (agent, points) in enumerate(published):
+                    points = [p for p in points if p[0] <= 1.05 * last]
+                    if points:
+                        x, y, err = zip(*points)
+                        shift = (i - (len(published) - 1) / 2) * 0.015 * last  # side by side
+                        ax.errorbar(np.array(x) + shift, y, yerr=err, fmt="osD^vP*X"[i % 8],
+                                    color="0.3",
+                                    markersize=5, capsize=3, linestyle="none",
+                                    label=f"{agent} (published)")
             ax.set_title(f"{task}: {title}")
             ax.set_xlabel("env steps")
+            ax.xaxis.set_major_formatter(lambda x, _: f"{x / 1000:g}k" if x else "0")
             ax.set_ylabel("return")
             ax.grid(alpha=0.3)
-            if ax.lines:
-                ax.legend(loc="lower right", fontsize=8)
+            if ax.lines or ax.containers:
+                ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(output)), exist_ok=True)
     tmp = output[:-len(".png")] + ".tmp.png"
@@ -116,23 +95,34 @@ def main(argv: list[str]) -> None:
     logging.set_verbosity(logging.WARNING)
     paths = argv[1:]
     if not paths:
-        sys.exit("gac_dmc.plot: error: give one or more run folders or a root that holds runs")
-    missing = [p for p in paths if not os.path.isdir(p)]
+        sys.exit("gac_dmc.plot: error: give run folders, roots that hold runs, or results CSVs")
+    missing = [p for p in paths if not (os.path.isdir(p) or p.endswith(".csv") and
+                                        os.path.isfile(p))]
     if missing:
-        sys.exit(f"gac_dmc.plot: error: no such folder: {', '.join(missing)}")
-    runs = find_runs(paths)
-    if not runs:
-        sys.exit(f"gac_dmc.plot: error: no runs (folders with config.json) under {', '.join(paths)}")
+        sys.exit(f"gac_dmc.plot: error: no such folder or results CSV: {', '.join(missing)}")
+    folders = [p for p in paths if not p.endswith(".csv")]
+    if folders and not find_runs(folders):
+        sys.exit(f"gac_dmc.plot: error: no runs (folders with config.json) under "
+                 f"{', '.join(folders)}")
+    try:
+        groups = load_groups(paths, _VARIANTS.value)
+        anchors = read_anchors(_ANCHORS.value) if _ANCHORS.value else None
+    except (ResultsError, OSError, KeyError, ValueError) as e:
+        sys.exit(f"gac_dmc.plot: error: {e}")
+    if not groups:
+        sys.exit(f"gac_dmc.plot: error: nothing to plot in {', '.join(paths)}"
+                 + (f" for variants {_VARIANTS.value}" if _VARIANTS.value else ""))
     if _OUTPUT.value:
         output = _OUTPUT.value
-    elif len(paths) == 1:
+    elif len(folders) == 1 and len(paths) == 1:
         output = os.path.join(paths[0], "plots", "learning_curves.png")
     else:
-        sys.exit("gac_dmc.plot: error: with several paths, say where to write: --output=<file.png>")
+        sys.exit("gac_dmc.plot: error: say where to write: --output=<file.png>")
     if not output.endswith(".png"):
         sys.exit(f"gac_dmc.plot: error: --output must end in .png, got {output}")
-    plot(runs, output)
-    print(f"wrote {output} ({len(runs)} runs)")
+    plot(groups, output, anchors)
+    runs = sum(len(curves) for labels in groups.values() for curves in labels.values())
+    print(f"wrote {output} ({runs} runs)")
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import sys
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.plot import find_runs
+from gac_dmc.curves import find_runs
 from gac_dmc.run_status import run_status
 
 _ROOT = flags.DEFINE_string("root", None, "Sweep folder (or any folder holding runs).")

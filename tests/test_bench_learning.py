@@ -158,3 +158,33 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
                           capture_output=True, text=True, cwd=REPO, timeout=120)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "is not a results CSV" in proc.stderr.strip().splitlines()[-1]
+
+
+def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
+    from gac_dmc import results
+
+    rows = [_row("walker-run", agent, seed, step, value * step / 1000 + seed, variant)
+            for agent, value in (("gac", 3.0), ("sac", 2.0)) for variant in ("base", "other")
+            for seed in range(3) for step in (0, 50000, 100000)]
+    csv_path = str(tmp_path / "learning.csv")
+    results.append(csv_path, rows)
+    anchors = tmp_path / "anchors.csv"
+    anchors.write_text("source,agent,task,env_steps,mean_return,std_return,n_seeds\n"
+                       "x,sac,walker-run,100000,261.1,90.9,10\nx,bro,walker-run,2000000,9,1,5\n")
+    out = str(tmp_path / "curves.png")
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", csv_path, "--variant=base",
+                           f"--anchors={anchors}", f"--output={out}"], capture_output=True,
+                          text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == f"wrote {out} (6 runs)"
+    assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.compare", csv_path],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    table = (tmp_path / "learning_compare" / "comparison.md").read_text().splitlines()
+    assert table[2].startswith("| walker-run | gac (base) | 3 | 100000 | 301.0 [300.0, 302.0] |")
+    assert len(table) == 2 + 4  # gac and sac, each in two variants
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", csv_path, "--variant=none",
+                           f"--output={out}"], capture_output=True, text=True, cwd=REPO,
+                          timeout=120)
+    assert proc.returncode != 0 and "nothing to plot" in proc.stderr.strip().splitlines()[-1]

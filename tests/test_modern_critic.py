@@ -248,7 +248,7 @@ def test_gac_plus_config_is_valid_and_switches_the_critic_recipe_on():
 
 
 def test_plots_pool_runs_saved_before_the_new_fields_with_todays_defaults(tmp_path):
-    from gac_dmc.plot import run_labels
+    from gac_dmc.curves import run_labels
     from gac_dmc.train import config_to_dict
     from gac_dmc.workdir import write_json_atomic
 

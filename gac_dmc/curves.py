@@ -1,0 +1,102 @@
+"""Learning curves from run folders or a results CSV: what plot, compare and status read.
+
+A source is a folder holding runs (those with a config.json at or below it) or a results CSV
+(gac_dmc.results). Curves come grouped by task and label, one curve per run (seed).
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import os
+from typing import Iterable
+
+from gac_dmc.config import complete_saved
+from gac_dmc.metrics import read_rows
+from gac_dmc.workdir import RunPaths, read_json
+
+Curve = dict[str, dict[int, float]]  # "eval" (and for run folders "explore") -> {step: return}
+Groups = dict[str, dict[str, list[Curve]]]  # task -> label -> one curve per run
+Anchors = dict[str, dict[str, list[tuple[int, float, float]]]]  # task -> agent -> (steps, mean, std)
+
+
+def find_runs(paths: Iterable[str]) -> list[str]:
+    """Run folders (those with a config.json) at or below each path, sorted."""
+    runs = set()
+    for path in paths:
+        for root, dirs, files in os.walk(path):
+            if "config.json" in files:
+                runs.add(os.path.abspath(root))
+                dirs.clear()  # a run holds no runs
+    return sorted(runs)
+
+
+def run_labels(runs: list[str]) -> dict[str, tuple[str, str]]:
+    """run -> (task, label): the agent name, plus the agent fields in which runs of that agent
+    differ from each other (so a GAC ablation is its own line, not averaged into GAC)."""
+    configs = {run: complete_saved(read_json(RunPaths(run).config)) for run in runs}
+    by_agent = collections.defaultdict(list)
+    for run, config in configs.items():
+        by_agent[config["agent"]["name"]].append(config["agent"])
+    labels = {}
+    for run, config in configs.items():
+        agent = config["agent"]
+        varying = sorted(k for k in agent if k != "name" and
+                         len({repr(a.get(k)) for a in by_agent[agent["name"]]}) > 1)
+        suffix = ",".join(f"{k}={agent[k]}" for k in varying)
+        labels[run] = (config["task"], f"{agent['name']}({suffix})" if suffix else agent["name"])
+    return labels
+
+
+def run_curve(run: str) -> Curve:
+    """The evaluation and exploration returns of one run folder."""
+    paths = RunPaths(run)
+    return {"eval": {r["step"]: r["return_mean"] for r in read_rows(paths.eval_scores)
+                     if r.get("status") == "ok"},
+            "explore": {r["step"]: r["episode_return"] for r in read_rows(paths.train_metrics)}}
+
+
+def run_groups(runs: list[str]) -> Groups:
+    groups: Groups = collections.defaultdict(lambda: collections.defaultdict(list))
+    for run, (task, label) in run_labels(runs).items():
+        groups[task][label].append(run_curve(run))
+    return groups
+
+
+def csv_groups(rows: list[dict]) -> Groups:
+    """Groups of a results CSV's rows: one curve per (benchmark, task, agent, variant, seed),
+    labelled by the agent, and by its variant too when the rows hold several."""
+    from gac_dmc import results
+
+    several = len({r["variant"] for r in rows}) > 1
+    groups: Groups = collections.defaultdict(lambda: collections.defaultdict(list))
+    for (_, task, agent, variant, _), curve in sorted(results.curves(rows).items()):
+        groups[task][f"{agent} ({variant})" if several else agent].append({"eval": curve})
+    return groups
+
+
+def load_groups(paths: list[str], variants: list[str] | None = None) -> Groups:
+    """The curves of every source; `variants` keeps only those variants of a CSV's rows."""
+    from gac_dmc import results
+
+    groups: Groups = collections.defaultdict(lambda: collections.defaultdict(list))
+    folders = [p for p in paths if not p.endswith(".csv")]
+    sources = [run_groups(find_runs(folders))] if folders else []
+    for path in (p for p in paths if p.endswith(".csv")):
+        rows = results.read(path)
+        sources.append(csv_groups(results.select(rows, variant=variants) if variants else rows))
+    for source in sources:
+        for task, labels in source.items():
+            for label, curves in labels.items():
+                groups[task][label] += curves
+    return groups
+
+
+def read_anchors(path: str) -> Anchors:
+    """Published returns (../shared/anchors/dmc_returns.csv columns) by task and agent."""
+    anchors: Anchors = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            anchors.setdefault(row["task"], {}).setdefault(row["agent"], []).append(
+                (int(row["env_steps"]), float(row["mean_return"]), float(row["std_return"])))
+    return anchors
