@@ -40,8 +40,10 @@ class Mp4Writer:
         self.path = path
         self._tmp = path[:-len(".mp4")] + ".tmp.mp4"
         os.makedirs(os.path.dirname(path), exist_ok=True)
+        # +faststart puts the index (moov) before the frames, so browsers stream the video.
         self._writer = imageio.get_writer(self._tmp, fps=fps, codec="libx264", quality=7,
-                                          macro_block_size=1, ffmpeg_log_level="error")
+                                          macro_block_size=1, ffmpeg_log_level="error",
+                                          output_params=["-movflags", "+faststart"])
         self.frames = 0
 
     def add(self, frame: np.ndarray) -> None:

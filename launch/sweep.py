@@ -38,6 +38,11 @@ _TIME_MIN = flags.DEFINE_float(
     "time_min", 24 * 60, "Job time limit in minutes; at the limit a job saves and is requeued.")
 _PARTITION = flags.DEFINE_string("partition", None, "Slurm partition.")
 _ACCOUNT = flags.DEFINE_string("account", None, "Slurm account.")
+_QOS = flags.DEFINE_string("qos", None, "Slurm quality of service.")
+_CONSTRAINT = flags.DEFINE_string("constraint", None, "Slurm node features, e.g. 'a100|h100'.")
+_SBATCH = flags.DEFINE_multi_string(
+    "sbatch", [], "Any other sbatch option as name=value (repeat the flag), e.g. "
+    "--sbatch=reservation=rl --sbatch=exclude=node7; written as #SBATCH --name=value.")
 _CPUS = flags.DEFINE_integer("cpus_per_task", 2, "Slurm CPUs per job (trainer + evaluator).")
 _GPUS = flags.DEFINE_integer("gpus_per_node", 0, "Slurm GPUs per job.")
 _MEM_GB = flags.DEFINE_float("mem_gb", 8, "Slurm memory per job in GB.")
@@ -116,6 +121,18 @@ def _slurm_executor_class(preview: bool):
     return PreviewSlurmExecutor
 
 
+def sbatch_options() -> dict[str, str]:
+    """--sbatch=name=value flags as submitit's additional_parameters."""
+    options = {}
+    for option in _SBATCH.value:
+        name, sep, value = option.partition("=")
+        if not sep or not name or name.startswith("-"):
+            raise ConfigError(f"--sbatch={option!r} must be name=value, e.g. "
+                              "--sbatch=reservation=rl")
+        options[name] = value
+    return options
+
+
 def make_executor(kind: str, folder: str, preview: bool = False):
     """A submitit executor with this sweep's resources."""
     import submitit
@@ -133,10 +150,12 @@ def make_executor(kind: str, folder: str, preview: bool = False):
               "job_name": "gac_dmc", "signal_delay_s": 120, "setup": list(_SETUP.value)}
     if _GPUS.value:
         params["gpus_per_node"] = _GPUS.value
-    if _PARTITION.value:
-        params["partition"] = _PARTITION.value
-    if _ACCOUNT.value:
-        params["account"] = _ACCOUNT.value
+    for name, flag in (("partition", _PARTITION), ("account", _ACCOUNT), ("qos", _QOS),
+                       ("constraint", _CONSTRAINT)):
+        if flag.value:
+            params[name] = flag.value
+    if _SBATCH.value:
+        params["additional_parameters"] = sbatch_options()
     executor.update_parameters(**params)
     return executor
 
@@ -195,6 +214,7 @@ def main(argv: list[str]) -> None:
     try:
         if not _TASKS.value or not _ROOT.value:
             raise ConfigError("--tasks and --root are required")
+        sbatch_options()
         runs = build_grid(_CONFIG.value, _OVERRIDES, _TASKS.value, _AGENTS.value,
                           parse_seeds(_SEEDS.value), _ROOT.value, _THREADS.value,
                           _EVAL_FLAGS.value)

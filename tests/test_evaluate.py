@@ -114,6 +114,23 @@ def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     assert reader.get_meta_data()["fps"] == pytest.approx(20.0)  # walker: 40 Hz control, repeat 2
     assert [r["step"] for r in read_rows(os.path.join(out, "scores.jsonl"))] == [800]
     assert not [n for n in os.listdir(os.path.join(out, "videos")) if "tmp" in n]
+    atoms = _top_level_atoms(os.path.join(out, "videos", "800.mp4"))
+    assert atoms.index("moov") < atoms.index("mdat")  # faststart: streams in a browser
+
+
+def _top_level_atoms(path: str) -> list[str]:
+    """The names of an mp4's top-level boxes, in file order."""
+    import struct
+
+    names = []
+    with open(path, "rb") as f:
+        while header := f.read(8):
+            size, name = struct.unpack(">I4s", header)
+            if size == 1:  # a 64-bit size follows the name
+                size = struct.unpack(">Q", f.read(8))[0] - 8
+            names.append(name.decode("latin-1"))
+            f.seek(size - 8, os.SEEK_CUR)
+    return names
 
 
 def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):

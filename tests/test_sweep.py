@@ -35,13 +35,17 @@ def test_slurm_dry_run_shows_the_submission_submitit_would_make(tmp_path):
     proc = subprocess.run(
         sweep_command(root, "--executor=slurm", "--dry_run", "--seeds=0-4", "--partition=gpu",
                       "--time_min=600", "--cpus_per_task=4", "--gpus_per_node=1", "--mem_gb=16",
-                      "--array_parallelism=3", "--slurm_setup=source .venv/bin/activate"),
+                      "--array_parallelism=3", "--slurm_setup=source .venv/bin/activate",
+                      "--account=rl", "--qos=high", "--constraint=a100|h100",
+                      "--sbatch=reservation=paper", "--sbatch=exclude=node7"),
         cwd=REPO, capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     for line in ("#SBATCH --array=0-9%3", "#SBATCH --partition=gpu", "#SBATCH --time=600",
                  "#SBATCH --cpus-per-task=4", "#SBATCH --gpus-per-node=1", "#SBATCH --mem=16384MB",
                  "#SBATCH --signal=USR2@120", "source .venv/bin/activate",
+                 "#SBATCH --account=rl", "#SBATCH --qos=high", "#SBATCH --constraint='a100|h100'",
+                 "#SBATCH --reservation=paper", "#SBATCH --exclude=node7",
                  "-m submitit.core._submit"):
         assert line in out, line
     assert out.count("  train:    ") == 10 and "--config.seed=4" in out
@@ -54,7 +58,9 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--seeds=a-b",), "--seeds='a-b' is not a list of seeds"),
             (("--agents=gac,ppo",), "unknown agent 'ppo'"),
             (("--config.seed=3",), "--config.seed is set by the sweep"),
-            (("--config.batch_size=0",), "config.batch_size must be positive")):
+            (("--config.batch_size=0",), "config.batch_size must be positive"),
+            (("--executor=slurm", "--dry_run", "--sbatch=reservation"),
+             "--sbatch='reservation' must be name=value")):
         proc = subprocess.run(sweep_command(tmp_path / "s", *flags), cwd=REPO,
                               capture_output=True, text=True, timeout=120)
         lines = proc.stderr.strip().splitlines()
