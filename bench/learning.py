@@ -5,7 +5,7 @@
   python bench/learning.py --config=configs/gac_plus.py --override=--config.agent.bf16=true
 
 Runs go through launch/sweep.py (trainer + evaluator per run, resumable) into local run folders
-(git-ignored, under runs/bench/ by default), so a grid cut off by a session or a crash is finished
+(git-ignored, under runs/bench/ by default), so a grid cut off by a crash or a time limit is finished
 by running the same command again. Every evaluation is appended to the results CSV as it appears;
 that CSV is what is committed, and every table is printed from it.
 """

@@ -93,9 +93,8 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     a.log_std_squash = "clip"
     a.update_order = "rlkit"
     a.temperature_loss = "log_alpha"
-    # Update forward passes under bf16 autocast (CPUs with AVX512-BF16 or AMX, GPUs): 1.1-1.9x
-    # faster learner on the CPUs of BENCHMARKS.md; Q heads, policy samples and losses stay fp32. Off: the
-    # paper ran fp32.
+    # Update forward passes under bf16 autocast (for CPUs with AVX512-BF16 or AMX, and GPUs); Q
+    # heads, policy samples and losses stay fp32. Off: the paper ran fp32.
     a.bf16 = False
     # GAC's greedy exploration policy pi_E (the paper's s_n, s_r and beta; beta_t = beta * (epoch + 1)).
     a.num_samples = 32
