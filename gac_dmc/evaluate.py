@@ -17,10 +17,10 @@ from absl import app, flags, logging
 
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.gl import GLConfigError, select_mujoco_gl
+from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.video import RenderError
-from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, write_json_atomic
+from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, read_json, write_json_atomic
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
 _CHECKPOINT = flags.DEFINE_string(
@@ -30,7 +30,12 @@ _OUTPUT_DIR = flags.DEFINE_string(
 _ONCE = flags.DEFINE_bool("once", False, "Score the checkpoints that exist now, then exit.")
 _NUM_EPISODES = flags.DEFINE_integer("num_episodes", 10, "Deterministic episodes per checkpoint.")
 _VIDEO_EVERY = flags.DEFINE_integer(
-    "video_every", 1, "Render the first episode of every k-th checkpoint (0: no videos).")
+    "video_every", None, "Render the first episode of every k-th checkpoint (0: no videos). "
+    "Default: every checkpoint when rendering on an NVIDIA GPU (MUJOCO_GL=egl); on a CPU, whose "
+    "renders take minutes, the checkpoints at multiples of 200k env steps and the final one.")
+# On a CPU one 1000-step episode renders in 75-140 s: a video per 200k env steps keeps rendering
+# a few percent of the trainer's time even at humanoid speeds.
+CPU_VIDEO_INTERVAL = 200_000
 _CAMERA = flags.DEFINE_integer("camera_id", 0, "MuJoCo camera of the videos.")
 _HEIGHT = flags.DEFINE_integer("video_height", 240, "Video height in pixels.")
 _WIDTH = flags.DEFINE_integer("video_width", 320, "Video width in pixels.")
@@ -113,6 +118,8 @@ class Evaluator:
         from gac_dmc.video import remove_partial_videos
 
         self.paths = paths
+        config = read_json(paths.config) if os.path.exists(paths.config) else {}
+        self.final_step = config.get("num_env_steps")  # the trainer's last policy checkpoint
         os.makedirs(paths.eval_dir, exist_ok=True)
         self._lock = acquire_lock(paths.eval_lock, holder="evaluator")
         truncate_rows(paths.eval_scores, math.inf)  # drops a row torn by a kill
@@ -124,13 +131,20 @@ class Evaluator:
         self.writer = MetricsWriter(paths.eval_scores, paths.eval_tensorboard,
                                     max(self.scored, default=-1))
 
+    def wants_video(self, step: int, index: int) -> bool:
+        """--video_every's choice, or by default: all on a GPU, a few on a CPU."""
+        if _VIDEO_EVERY.value is not None:
+            return bool(_VIDEO_EVERY.value) and index % _VIDEO_EVERY.value == 0
+        if os.environ.get("MUJOCO_GL") == "egl" and nvidia_gpu_visible():
+            return True
+        return (step > 0 and step % CPU_VIDEO_INTERVAL == 0) or step == self.final_step
+
     def score(self, step: int, index: int) -> None:
         from gac_dmc.checkpointing import CheckpointError, IncompatibleCheckpoint
 
         path = os.path.join(self.paths.policy, str(step))
-        video_every = _VIDEO_EVERY.value
         video_path = (os.path.join(self.paths.eval_videos, f"{step}.mp4")
-                      if video_every and index % video_every == 0 else None)
+                      if self.wants_video(step, index) else None)
         try:
             row = score_checkpoint(path, step, video_path)
         except IncompatibleCheckpoint:
@@ -173,7 +187,7 @@ def main(argv: list[str]) -> None:
 
     torch.set_num_threads(1)  # acting with one small MLP gains nothing from more; the trainer does
     try:
-        if _NUM_EPISODES.value <= 0 or _VIDEO_EVERY.value < 0 or _POLL.value <= 0:
+        if _NUM_EPISODES.value <= 0 or (_VIDEO_EVERY.value or 0) < 0 or _POLL.value <= 0:
             raise EvalError("--num_episodes and --poll_seconds must be positive, --video_every >= 0")
         if _CHECKPOINT.value:
             _score_one(_CHECKPOINT.value, _OUTPUT_DIR.value)
@@ -199,7 +213,7 @@ def _score_one(path: str, output_dir: str | None) -> None:
     path = os.path.abspath(path)
     step = int(os.path.basename(path)) if os.path.basename(path).isdigit() else 0
     video = os.path.join(output_dir, "videos", f"{step}.mp4") if output_dir and \
-        _VIDEO_EVERY.value else None
+        _VIDEO_EVERY.value != 0 else None
     try:
         row = score_checkpoint(path, step, video)
     except (CheckpointError, ValueError, OSError) as e:

@@ -15,6 +15,11 @@ class GLConfigError(ValueError):
     """MUJOCO_GL names no backend dm_control knows."""
 
 
+def nvidia_gpu_visible() -> bool:
+    """Whether an NVIDIA GPU (and so hardware EGL) is visible to this process."""
+    return shutil.which("nvidia-smi") is not None or os.path.exists("/dev/nvidia0")
+
+
 def select_mujoco_gl() -> str:
     """Respect the user's MUJOCO_GL; otherwise egl when an NVIDIA GPU is visible, osmesa when not."""
     value = os.environ.get("MUJOCO_GL", "")
@@ -22,8 +27,7 @@ def select_mujoco_gl() -> str:
         raise GLConfigError(f"MUJOCO_GL={value!r} is not a MuJoCo rendering backend; use osmesa "
                             "(CPU), egl (GPU or Mesa) or glfw (a display), or unset it")
     if not value:
-        has_gpu = shutil.which("nvidia-smi") is not None or os.path.exists("/dev/nvidia0")
-        os.environ["MUJOCO_GL"] = "egl" if has_gpu else "osmesa"
+        os.environ["MUJOCO_GL"] = "egl" if nvidia_gpu_visible() else "osmesa"
     # glfw warns on import and on each failed window; a failed render is reported by gac_dmc.video.
     warnings.filterwarnings("ignore", module="glfw")
     if os.environ["MUJOCO_GL"] in ("egl", "osmesa"):

@@ -41,11 +41,14 @@ class ReplayBuffer:
         self._index = (i + 1) % self.capacity
         self._size = min(self._size + 1, self.capacity)
 
-    def sample(self, batch_size: int, n_step: int = 1) -> dict[str, np.ndarray]:
-        """A batch drawn uniformly with replacement. With n_step > 1, reward, discount and
-        next_obs hold the n transitions from each drawn one on ([B, n], [B, n, D]), and
-        `continues` [B, n] says which of them are still in its episode and already written."""
-        idx = self._rng.integers(0, self._size, size=batch_size)
+    def sample(self, batch_size: int, n_step: int = 1,
+               rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
+        """A batch drawn uniformly with replacement (by `rng` instead of the buffer's own, which
+        is part of the training state, for batches that must not change training). With
+        n_step > 1, reward, discount and next_obs hold the n transitions from each drawn one on
+        ([B, n], [B, n, D]), and `continues` [B, n] says which of them are still in its episode
+        and already written."""
+        idx = (rng or self._rng).integers(0, self._size, size=batch_size)
         batch = {k: a[idx] for k, a in self._data.items()}
         if n_step == 1:
             return batch

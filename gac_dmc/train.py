@@ -6,6 +6,7 @@ SIGINT save one and exit with 128 + the signal number. See WORKSPACE.md for what
 
 from __future__ import annotations
 
+import copy
 import datetime
 import json
 import math
@@ -21,6 +22,7 @@ from ml_collections import ConfigDict, config_flags
 from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.config import RUNTIME_FIELDS, ConfigError, complete_saved, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
+from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, read_json, write_json_atomic
 
 
@@ -109,6 +111,7 @@ class Trainer:
                      "needs_reset": True, "obs": None, "sums": {}, "counts": {}}
         self.metadata = {"config": config_to_dict(config), "obs_dim": obs_dim, "act_dim": act_dim,
                          "device": device, "threads": threads}
+        self.remaining = RemainingTime(config.warmup_steps, config.num_env_steps)
         self._stop_signal: int | None = None
 
     # ---- checkpoints -------------------------------------------------------------------------
@@ -179,8 +182,24 @@ class Trainer:
             sums[key] = sums.get(key, 0.0) + value
             counts[key] = counts.get(key, 0) + 1
 
+    def _time_update_step(self, repeats: int = 10) -> float:
+        """Seconds an update-phase env step adds to a warm-up one (exploration acting and the
+        updates), timed on a copy of the agent with batches of its own: training is unchanged."""
+        import numpy as np
+
+        c, agent = self.config, copy.deepcopy(self.agent)
+        rng = np.random.default_rng(0)
+        seconds = []
+        for _ in range(repeats + 1):  # the first one pays for allocations
+            start = time.perf_counter()
+            agent.act(self.loop["obs"], "explore", 0)
+            for _ in range(self.updates_per_agent_step):
+                agent.update(self.replay.sample(c.batch_size, c.agent.n_step, rng=rng))
+            seconds.append(time.perf_counter() - start)
+        return sum(seconds[1:]) / repeats / c.action_repeat
+
     def _end_episode(self) -> None:
-        loop = self.loop
+        c, loop = self.config, self.loop
         loop["episode"] += 1
         self.agent.on_episode_end(loop["env_steps"])
         now = time.time()
@@ -191,12 +210,15 @@ class Trainer:
                "steps_per_second": steps_done / max(now - self._clock, 1e-9),
                "elapsed_s": now - self._start_time}
         self.metrics.write(row)
-        remaining = self.config.num_env_steps - loop["env_steps"]
-        eta = datetime.timedelta(seconds=int(remaining / max(row["steps_per_second"], 1e-9)))
-        self._log(f"{loop['env_steps']}/{self.config.num_env_steps} env steps | episode "
+        self.remaining.record(loop["env_steps"], steps_done, now - self._clock)
+        if (self.remaining.timed_extra_step_seconds is None and len(self.replay) >= c.batch_size
+                and loop["env_steps"] < c.warmup_steps):
+            self.remaining.timed_extra_step_seconds = self._time_update_step()
+        self._log(f"{loop['env_steps']}/{c.num_env_steps} env steps | episode "
                   f"{loop['episode']} return {loop['episode_return']:.1f} | "
-                  f"{row['steps_per_second']:.1f} env steps/s | ETA {eta}")
-        self._clock, self._clock_steps = now, loop["env_steps"]
+                  f"{row['steps_per_second']:.1f} env steps/s | "
+                  f"{self.remaining.describe(loop['env_steps'])}")
+        self._clock, self._clock_steps = time.time(), loop["env_steps"]  # the timing excluded
         loop.update(sums={}, counts={}, needs_reset=True)
 
     def _agent_step(self) -> None:

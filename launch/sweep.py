@@ -33,7 +33,7 @@ _MAX_PARALLEL = flags.DEFINE_integer(
     "max_parallel", None, "Local: jobs at once (default: one per CPU core of this machine).")
 _THREADS = flags.DEFINE_integer("threads_per_run", 1, "torch threads of each trainer.")
 _EVAL_FLAGS = flags.DEFINE_string(
-    "eval_flags", "--num_episodes=10 --video_every=5", "Flags of each run's gac_dmc.evaluate.")
+    "eval_flags", "--num_episodes=10", "Flags of each run's gac_dmc.evaluate (videos: its default).")
 _TIME_MIN = flags.DEFINE_float(
     "time_min", 24 * 60, "Job time limit in minutes; at the limit a job saves and is requeued.")
 _PARTITION = flags.DEFINE_string("partition", None, "Slurm partition.")

@@ -174,3 +174,15 @@ def test_plot_and_comparison_report_write_their_files(run_copy, tmp_path):
     assert table[0].startswith("| task | agent | runs | final step | final return IQM")
     assert table[2].startswith("| walker-walk | gac | 1 | 1200 |")
     assert (report_dir / "comparison.png").stat().st_size > 10_000
+
+
+def test_on_a_cpu_the_default_renders_only_the_final_checkpoint_of_a_short_run(run_copy):
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={run_copy}",
+                           "--once", "--num_episodes=1", "--video_height=48", "--video_width=64"],
+                          capture_output=True, text=True, cwd=REPO, timeout=300,
+                          env={**os.environ, "MUJOCO_GL": "osmesa"})
+    assert proc.returncode == 0, proc.stderr
+    rows = read_rows(os.path.join(run_copy, "eval", "scores.jsonl"))
+    assert [(r["step"], r["video"]) for r in rows] == [
+        (0, None), (400, None), (800, None), (1200, "videos/1200.mp4")]  # 1200: num_env_steps
+    assert os.listdir(os.path.join(run_copy, "eval", "videos")) == ["1200.mp4"]
