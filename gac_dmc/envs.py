@@ -44,9 +44,20 @@ class Wrapper(dm_env.Environment):
     def action_spec(self) -> specs.BoundedArray:
         return self._env.action_spec()
 
+    def reward_spec(self) -> Any:
+        return self._env.reward_spec()
+
+    def discount_spec(self) -> Any:
+        return self._env.discount_spec()
+
     def control_timestep(self) -> float:
         """Seconds of simulated time per step of this environment."""
         return self._env.control_timestep()
+
+    def last_control_steps(self) -> int:
+        """Control steps the last step() ran: fewer than the action repeat when the episode
+        ended within it, 0 when it started a new episode."""
+        return self._env.last_control_steps()
 
     def get_state(self) -> dict[str, Any]:
         return self._env.get_state()
@@ -73,10 +84,23 @@ class SuiteSnapshot(Wrapper):
     def __init__(self, env):
         super().__init__(env)
         self._episode_start_random = env.task.random.get_state()
+        self._control_steps = 0
 
     def reset(self) -> dm_env.TimeStep:
         self._episode_start_random = self._env.task.random.get_state()
+        self._control_steps = 0
         return self._env.reset()
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        # dm_env: a step on a fresh environment or after LAST starts a new episode; through
+        # reset() here, so that the snapshot knows the random state that episode started from.
+        if self._env._reset_next_step:
+            return self.reset()
+        self._control_steps = 1
+        return self._env.step(action)
+
+    def last_control_steps(self) -> int:
+        return self._control_steps
 
     def get_state(self) -> dict[str, Any]:
         physics = self._env.physics
@@ -134,19 +158,30 @@ class ActionRepeat(Wrapper):
     def __init__(self, env, repeat: int):
         super().__init__(env)
         self._repeat = repeat
+        self._control_steps = 0
 
     def control_timestep(self) -> float:
         return self._env.control_timestep() * self._repeat
 
+    def reset(self) -> dm_env.TimeStep:
+        self._control_steps = 0
+        return self._env.reset()
+
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
-        reward, discount = 0.0, 1.0
-        for _ in range(self._repeat):
+        time_step = self._env.step(action)
+        self._control_steps = self._env.last_control_steps()
+        if time_step.first():  # a new episode started; the action is not applied
+            return time_step
+        reward, discount = time_step.reward, time_step.discount
+        while self._control_steps < self._repeat and not time_step.last():
             time_step = self._env.step(action)
-            reward += (time_step.reward or 0.0) * discount
+            self._control_steps += self._env.last_control_steps()
+            reward += time_step.reward * discount
             discount *= time_step.discount
-            if time_step.last():
-                break
         return time_step._replace(reward=reward, discount=discount)
+
+    def last_control_steps(self) -> int:
+        return self._control_steps
 
 
 class FlattenObservation(Wrapper):

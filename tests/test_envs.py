@@ -1,7 +1,10 @@
 import numpy as np
 import pytest
+from absl.testing import absltest
+from dm_env import test_utils
 
-from gac_dmc.envs import make_env, suite, suite_tasks
+from gac_dmc.envs import (ActionRepeat, RescaleAction, SuiteSnapshot, make_env, suite,
+                          suite_tasks)
 
 
 def test_flat_float32_observations_and_unit_actions():
@@ -84,3 +87,36 @@ def test_snapshot_restores_bit_identical_trajectories(task):
     fresh = make_env(task, seed=7)
     fresh.set_state(snapshot)
     np.testing.assert_array_equal(rollout(fresh, actions[633:]), expected)
+
+
+class _Conformance(test_utils.EnvironmentTestMixin):
+    """dm_env's own interface tests on walker-walk, through episode ends."""
+
+    action_repeat = 2
+
+    def make_object_under_test(self):
+        return make_env("walker-walk", seed=0, action_repeat=self.action_repeat)
+
+    def make_action_sequence(self):
+        for _ in range(1000 // self.action_repeat + 3):  # past the end of the first episode
+            yield self.make_action()
+
+
+class TestConformanceRepeat1(_Conformance, absltest.TestCase):
+    action_repeat = 1
+
+
+class TestConformanceRepeat2(_Conformance, absltest.TestCase):
+    action_repeat = 2
+
+
+class TestConformanceRepeat3(_Conformance, absltest.TestCase):
+    action_repeat = 3
+
+
+class TestConformanceUnflattened(_Conformance, absltest.TestCase):
+    """The wrappers below the flattening, with the suite's dict observations."""
+
+    def make_object_under_test(self):
+        env = suite.load("walker", "walk", task_kwargs={"random": 0})
+        return ActionRepeat(RescaleAction(SuiteSnapshot(env)), self.action_repeat)
