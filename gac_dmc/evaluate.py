@@ -56,7 +56,7 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0,
         action, _ = agent.act(time_step.observation, "eval")
         time_step = env.step(action)
         total += float(time_step.reward)
-        steps += 1
+        steps += env.last_control_steps()
         if video is not None:
             video.add(render_frame(env.physics, height, width, camera_id))
     return total, steps
@@ -94,7 +94,7 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
             video.close()
             video_frames = video.frames
         returns.append(ret)
-        lengths.append(length * config["action_repeat"])
+        lengths.append(length)
     r = np.asarray(returns)
     return {"step": step, "status": "ok", "return_mean": float(r.mean()),
             "return_std": float(r.std()), "return_min": float(r.min()),

@@ -213,7 +213,7 @@ class Trainer:
         loop["obs"] = time_step.observation
         loop["env_steps"] += c.action_repeat
         loop["episode_return"] += float(time_step.reward)
-        loop["episode_length"] += c.action_repeat
+        loop["episode_length"] += self.env.last_control_steps()
         self._accumulate(info)
         if loop["env_steps"] >= c.warmup_steps:
             before = loop["env_steps"] - c.action_repeat

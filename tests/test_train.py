@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 
-from conftest import REPO, run_train, train_command
+from conftest import REPO, run_evaluate, run_train, train_command
 from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
@@ -27,6 +27,20 @@ def test_a_short_run_writes_checkpoints_metrics_and_done(tiny_run):
     assert glob.glob(os.path.join(paths.train_tensorboard, "events.out.tfevents.*"))
     assert json.load(open(paths.done))["env_steps"] == 1200
     assert json.load(open(paths.config))["agent"]["hidden_dims"] == [32, 32]
+
+
+def test_episode_length_counts_the_control_steps_that_ran(tmp_path):
+    """At action repeat 3 a 1000-step episode is 333 agent steps of 3 and one of 1: the length in
+    control steps is 1000 (the step counter, in agent steps x repeat, is 1002)."""
+    workdir = str(tmp_path / "run")
+    run_train(workdir, "--config.action_repeat=3", "--config.warmup_steps=300",
+              "--config.num_env_steps=1200", "--config.eval_interval=600",
+              "--config.checkpoint_interval=600")
+    rows = read_rows(RunPaths(workdir).train_metrics)
+    assert [(r["step"], r["episode_length"]) for r in rows] == [(1002, 1000)]
+    proc = run_evaluate(f"--checkpoint={workdir}/policy/600")
+    row = json.loads(next(line for line in proc.stdout.splitlines() if line.startswith("{")))
+    assert row["episode_length"] == 1000
 
 
 def test_policy_checkpoint_holds_what_acting_needs(tiny_run):
