@@ -2,10 +2,24 @@
 
 from __future__ import annotations
 
+import collections
+import itertools
 import sys
 from typing import Callable
 
 from absl import flags
+
+
+def refuse_repeated_tuple_overrides(argv: list[str], flag_values: flags.FlagValues) -> None:
+    """A tuple field given twice is refused: ml_collections would join the values, turning
+    (32, 32) and (16,) into (32, 32, 16), and an empty tuple would add nothing."""
+    names = collections.Counter(arg.lstrip("-").split("=", 1)[0]
+                                for arg in itertools.takewhile(lambda a: a != "--", argv[1:])
+                                if arg.startswith(("--config.", "-config.")))
+    for name, count in sorted(names.items()):
+        if count > 1 and name in flag_values and isinstance(flag_values[name], flags.MultiFlag):
+            raise ValueError(f"--{name} is given {count} times; give a tuple field once, "
+                             f"with all its values: --{name}=32,32 or --{name}='(16,)'")
 
 
 def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
@@ -13,7 +27,9 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
 
     def parse(argv: list[str]) -> list[str]:
         try:
-            return flags.FLAGS(argv)
+            rest = flags.FLAGS(argv)
+            refuse_repeated_tuple_overrides(argv, flags.FLAGS)
+            return rest
         except (AttributeError, KeyError) as e:  # ml_collections: --config.<field> names no field
             sys.exit(f"{prog}: error: unknown config field {e} in the --config.<field> "
                      "overrides; see gac_dmc/config.py for the fields")

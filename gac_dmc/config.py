@@ -132,6 +132,23 @@ def _positive(config: ml_collections.ConfigDict, names: tuple[str, ...]) -> None
             raise ConfigError(f"config.{name} must be positive, got {value!r}")
 
 
+def _check_tuple_types(config: ml_collections.ConfigDict, defaults: ml_collections.ConfigDict,
+                       prefix: str = "config.") -> None:
+    """Elements of a tuple field must have its default's type: ml_collections checks scalars
+    only, so (32.5, 32) would reach the networks."""
+    for key, default in defaults.items():
+        if isinstance(default, ml_collections.ConfigDict):
+            _check_tuple_types(config[key], default, f"{prefix}{key}.")
+        elif isinstance(default, tuple) and default:
+            whole = isinstance(default[0], int)
+            value = config[key]
+            if not isinstance(value, tuple) or any(
+                    isinstance(v, bool) or not isinstance(v, int if whole else (int, float))
+                    for v in value):
+                raise ConfigError(f"{prefix}{key} must be a tuple of "
+                                  f"{'whole numbers' if whole else 'numbers'}, got {value!r}")
+
+
 def validate(config: ml_collections.ConfigDict) -> None:
     """Reject values that cannot work before any file is written or any environment is built."""
     from gac_dmc.envs import suite_tasks  # dm_control import is slow; only needed here
@@ -143,6 +160,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
     if config.agent.name not in AGENTS:
         raise ConfigError(
             f"unknown agent {config.agent.name!r}; valid agents: {', '.join(sorted(AGENTS))}")
+    _check_tuple_types(config, base_config(config.task))
     _positive(config, ("num_env_steps", "action_repeat", "batch_size", "replay_capacity",
                        "eval_interval", "checkpoint_interval", "keep_checkpoints",
                        "updates_per_env_step", "agent.num_critics", "agent.actor_lr",
@@ -150,6 +168,10 @@ def validate(config: ml_collections.ConfigDict) -> None:
                        "agent.init_alpha", "agent.num_samples", "agent.epoch_env_steps",
                        "agent.policy_delay", "agent.redraw_env_steps", "agent.critic_width",
                        "agent.actor_width", "agent.n_step"))
+    if config.batch_size > config.replay_capacity:
+        raise ConfigError(f"config.batch_size={config.batch_size} must be at most "
+                          f"replay_capacity={config.replay_capacity}: a batch is drawn from the "
+                          "replay buffer")
     if config.seed < 0:
         raise ConfigError(f"config.seed must be >= 0, got {config.seed}")
     if not 0 <= config.warmup_steps < config.num_env_steps:

@@ -18,7 +18,7 @@ import time
 
 from absl import app, flags, logging
 
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import one_line_flags_parser, refuse_repeated_tuple_overrides
 from gac_dmc.config import ConfigError, validate
 from gac_dmc.run_status import run_status
 
@@ -79,7 +79,9 @@ def load_config(config_file: str, overrides: list[str]):
     values = flags.FlagValues()
     config_flags.DEFINE_config_file("config", None, flag_values=values)
     try:
-        values(["sweep", f"--config={config_file}", *overrides])
+        argv = ["sweep", f"--config={config_file}", *overrides]
+        values(argv)
+        refuse_repeated_tuple_overrides(argv, values)
     except (flags.Error, AttributeError, KeyError, ValueError, TypeError, OSError) as e:
         raise ConfigError(f"bad config or override: {' '.join(str(e).split())}") from None
     return values.config

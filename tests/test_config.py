@@ -34,6 +34,10 @@ def test_defaults_are_valid_and_match_the_paper():
     ("agent.hidden_dims", (256, 0), "config.agent.hidden_dims must be non-empty positive"),
     ("agent.gamma", 1.5, "config.agent.gamma and config.agent.tau must be in (0, 1]"),
     ("device", "tpu", "config.device must be auto, cpu or cuda"),
+    ("agent.hidden_dims", (32.5, 32), "config.agent.hidden_dims must be a tuple of whole numbers"),
+    ("agent.hidden_dims", (True, 32), "config.agent.hidden_dims must be a tuple of whole numbers"),
+    ("agent.reward_shifts", (0.5, "1"), "config.agent.reward_shifts must be a tuple of numbers"),
+    ("batch_size", 10**8, "config.batch_size=100000000 must be at most replay_capacity=1000000"),
 ])
 def test_invalid_values_are_rejected(field, value, message):
     config = base_config()
@@ -55,6 +59,20 @@ def test_cli_rejects_bad_values_with_one_line_and_writes_nothing(tmp_path, overr
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"gac_dmc.train: error: {message}"), lines
+    assert not workdir.exists()
+
+
+def test_a_fractional_width_is_refused_before_anything_is_written(tmp_path):
+    """Caught by validation, not by a traceback in the networks after config.json and the lock
+    exist (which would then refuse the corrected command as a config change)."""
+    workdir = tmp_path / "run"
+    command = [a for a in train_command(str(workdir)) if "hidden_dims" not in a]
+    proc = subprocess.run([*command, "--config.agent.hidden_dims=(32.5,32)"],
+                          capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == [
+        "gac_dmc.train: error: config.agent.hidden_dims must be a tuple of whole numbers, got "
+        "(32.5, 32)"]
     assert not workdir.exists()
 
 

@@ -271,6 +271,9 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
     (("--config.agent.name=ppo",), {}, "unknown agent 'ppo'"),
     (("--config.agent.num_samples=-3",), {}, "config.agent.num_samples must be positive"),
     ((), {"MUJOCO_GL": "vulkan"}, "MUJOCO_GL='vulkan' is not a MuJoCo rendering backend"),
+    # TINY gives hidden_dims=32,32 first: a second value would be joined to it, () ignored.
+    (("--config.agent.hidden_dims=(16,)",), {}, "--config.agent.hidden_dims is given 2 times"),
+    (("--config.agent.hidden_dims=()",), {}, "--config.agent.hidden_dims is given 2 times"),
 ])
 def test_bad_trainer_input_is_one_line_and_writes_nothing(tmp_path, args, env, message):
     workdir = tmp_path / "run"
