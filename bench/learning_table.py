@@ -10,12 +10,12 @@ import numpy as np
 
 def final_returns(root: str, task: str, agent: str, env_steps: int) -> dict[int, float]:
     """Seed -> mean evaluation return of the policy checkpoint at `env_steps`."""
-    from gac_dmc.metrics import read_rows
+    from gac_dmc.metrics import read_rows, score_row_problem
 
     out = {}
     agent_dir = os.path.join(root, task, agent)
     for name in sorted(os.listdir(agent_dir)) if os.path.isdir(agent_dir) else []:
-        rows = read_rows(os.path.join(agent_dir, name, "eval", "scores.jsonl"))
+        rows = read_rows(os.path.join(agent_dir, name, "eval", "scores.jsonl"), score_row_problem)
         final = [r for r in rows if r["step"] == env_steps and r["status"] == "ok"]
         if final and name.startswith("seed"):
             out[int(name[4:])] = final[0]["return_mean"]

@@ -15,7 +15,7 @@ import numpy as np
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.metrics import read_rows
+from gac_dmc.metrics import RowsError, read_rows, score_row_problem
 from gac_dmc.plot import find_runs, run_labels
 from gac_dmc.stats import bootstrap_ci, interquartile_mean
 from gac_dmc.workdir import RunPaths
@@ -25,7 +25,8 @@ _OUTPUT_DIR = flags.DEFINE_string("output_dir", None, "Where to write; default <
 
 def run_scores(run: str) -> tuple[float, float, int] | None:
     """(final return, area under the curve per env step, final step) of a scored run."""
-    rows = sorted((r for r in read_rows(RunPaths(run).eval_scores) if r.get("status") == "ok"),
+    rows = sorted((r for r in read_rows(RunPaths(run).eval_scores, score_row_problem)
+                   if r["status"] == "ok"),
                   key=lambda r: r["step"])
     if not rows:
         return None
@@ -101,7 +102,10 @@ def main(argv: list[str]) -> None:
     root = argv[1]
     if not os.path.isdir(root):
         sys.exit(f"gac_dmc.compare: error: no such folder: {root}")
-    runs = [r for r in find_runs([root]) if run_scores(r) is not None]
+    try:
+        runs = [r for r in find_runs([root]) if run_scores(r) is not None]
+    except RowsError as e:
+        sys.exit(f"gac_dmc.compare: error: {e}")
     if not runs:
         sys.exit(f"gac_dmc.compare: error: no evaluated runs under {root}; run gac_dmc.evaluate")
     print(report(runs, _OUTPUT_DIR.value or os.path.join(root, "compare")))

@@ -229,6 +229,25 @@ def validate(config: ml_collections.ConfigDict) -> None:
         raise ConfigError(f"config.num_threads must be >= 0 (0 = auto), got {config.num_threads}")
 
 
+def read_saved(path: str) -> dict:
+    """A run's config.json, or a ConfigError that names the file and how to go on."""
+    import json
+
+    try:
+        with open(path) as f:
+            saved = json.load(f)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        problem = f"not JSON ({e})"
+    else:
+        problem = (None if isinstance(saved, dict) and isinstance(saved.get("task"), str)
+                   and isinstance(saved.get("agent", {}), dict)
+                   else "not a JSON object holding the run's task and agent")
+    if problem:
+        raise ConfigError(f"{path} is {problem}: restore it, or delete it to resume with this "
+                          "command's config (every checkpoint's metadata keeps the run's own)")
+    return saved
+
+
 def upgrade_saved(saved: dict) -> dict:
     """A config.json written by an earlier gac_dmc, in today's field names and meanings."""
     agent = dict(saved.get("agent", {}))

@@ -7,7 +7,6 @@ folder>` scores one checkpoint from anywhere. Writes only `<workdir>/eval/` (see
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -18,9 +17,10 @@ from absl import app, flags, logging
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
+from gac_dmc.metrics import RowsError
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.video import RenderError
-from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, write_json_atomic
+from gac_dmc.workdir import LinkInRunFolder, LockHeld, RunPaths, acquire_lock, write_json_atomic
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
 _CHECKPOINT = flags.DEFINE_string(
@@ -109,18 +109,18 @@ class Evaluator:
     """Scores a run's policy checkpoints into <workdir>/eval, resuming from its own rows."""
 
     def __init__(self, paths: RunPaths):
-        from gac_dmc.metrics import MetricsWriter, read_rows, truncate_rows
+        from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
         from gac_dmc.video import remove_partial_videos
 
         self.paths = paths
         os.makedirs(paths.eval_dir, exist_ok=True)
         self._lock = acquire_lock(paths.eval_lock, holder="evaluator")
-        truncate_rows(paths.eval_scores, math.inf)  # drops a row torn by a kill
-        rows = read_rows(paths.eval_scores)
+        rows = read_rows(paths.eval_scores, score_row_problem)
         self.scored = {r["step"] for r in rows}
         ok = [r for r in rows if r["status"] == "ok"]
         self.best = max(ok, key=lambda r: r["return_mean"], default=None)
         remove_partial_videos(paths.eval_videos)
+        # Rewrites the rows read above without a row torn by a kill, then appends.
         self.writer = MetricsWriter(paths.eval_scores, paths.eval_tensorboard,
                                     max(self.scored, default=-1))
 
@@ -186,7 +186,8 @@ def main(argv: list[str]) -> None:
         if _ONCE.value and not finalized_steps(paths.policy):
             raise EvalError(f"{_WORKDIR.value} has no policy checkpoints in {paths.policy}")
         Evaluator(paths).run(_ONCE.value, _POLL.value)
-    except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint) as e:
+    except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint, RowsError,
+            LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
 
 
@@ -194,7 +195,7 @@ def _score_one(path: str, output_dir: str | None) -> None:
     import json
 
     from gac_dmc.checkpointing import CheckpointError
-    from gac_dmc.metrics import MetricsWriter, read_rows
+    from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
 
     path = os.path.abspath(path)
     step = int(os.path.basename(path)) if os.path.basename(path).isdigit() else 0
@@ -207,7 +208,7 @@ def _score_one(path: str, output_dir: str | None) -> None:
     print(json.dumps(row))
     if output_dir:
         scores = os.path.join(output_dir, "scores.jsonl")
-        last = max((r["step"] for r in read_rows(scores)), default=-1)
+        last = max((r["step"] for r in read_rows(scores, score_row_problem)), default=-1)
         writer = MetricsWriter(scores, os.path.join(output_dir, "tensorboard"), last)
         writer.write(row)
         writer.close()

@@ -5,36 +5,84 @@ from __future__ import annotations
 import json
 import math
 import os
-from typing import Any
+from typing import Any, Callable
+
+from gac_dmc.workdir import open_append, open_new
 
 # Keys that measure the machine, not the run: they differ between otherwise identical runs.
 TIMING_KEYS = ("steps_per_second", "elapsed_s")
 
 
-def read_rows(path: str) -> list[dict[str, Any]]:
-    """All complete rows; a torn last line (a kill during a write) is dropped."""
+class RowsError(ValueError):
+    """A line of a JSON-lines file that is not a row; the message names the file and line."""
+
+
+def step_row_problem(row: Any) -> str | None:
+    """What keeps `row` from being a row of any metrics file (an object with its env step)."""
+    if not isinstance(row, dict):
+        return f"a JSON {type(row).__name__}, not an object"
+    step = row.get("step")
+    if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+        return f"no env step (\"step\": {step!r})"
+    return None
+
+
+def _number_problem(row: dict[str, Any], key: str) -> str | None:
+    value = row.get(key)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return f"no number \"{key}\" ({value!r})"
+    return None
+
+
+def train_row_problem(row: Any) -> str | None:
+    """What keeps `row` from being a row of metrics/train.jsonl, or None."""
+    return step_row_problem(row) or _number_problem(row, "episode_return")
+
+
+def score_row_problem(row: Any) -> str | None:
+    """What keeps `row` from being a row of eval/scores.jsonl, or None."""
+    problem = step_row_problem(row)
+    if problem is None and row.get("status") not in ("ok", "failed"):
+        problem = f"status {row.get('status')!r} is neither ok nor failed"
+    if problem is None and row["status"] == "ok":
+        problem = _number_problem(row, "return_mean")
+    return problem
+
+
+def read_rows(path: str, row_problem: Callable[[Any], str | None] = step_row_problem
+              ) -> list[dict[str, Any]]:
+    """All rows. A torn last line (a kill during a write leaves it without its newline) is
+    dropped; any other line that is not a row raises RowsError, so no good row after it is lost."""
     if not os.path.exists(path):
         return []
+    with open(path, encoding="utf-8", errors="replace") as f:
+        lines = f.readlines()
     rows = []
-    with open(path) as f:
-        for line in f:
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
+    for number, line in enumerate(lines, 1):
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines) and not line.endswith("\n"):
                 break
+            problem = "not JSON"
+        else:
+            problem = row_problem(row)
+        if problem:
+            raise RowsError(f"{path} line {number} is not a row ({problem}); the file is left "
+                            "as it is: repair or delete that line, then rerun")
+        rows.append(row)
     return rows
 
 
 def truncate_rows(path: str, last_step: int) -> None:
     """Keeps rows with step <= last_step, replacing the file atomically."""
     rows = [r for r in read_rows(path) if r["step"] <= last_step]
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
+    with open_new(path + ".tmp") as f:
         for row in rows:
             f.write(json.dumps(row) + "\n")
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
+    os.replace(path + ".tmp", path)
 
 
 class MetricsWriter:
@@ -46,7 +94,7 @@ class MetricsWriter:
 
         os.makedirs(os.path.dirname(jsonl_path), exist_ok=True)
         truncate_rows(jsonl_path, start_step)
-        self._file = open(jsonl_path, "a")
+        self._file = open_append(jsonl_path)
         self._tb = SummaryWriter(tensorboard_dir, purge_step=start_step + 1, flush_secs=30)
 
     def write(self, row: dict[str, Any]) -> None:

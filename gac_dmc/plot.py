@@ -16,10 +16,10 @@ import numpy as np
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.config import complete_saved
-from gac_dmc.metrics import read_rows
+from gac_dmc.config import ConfigError, complete_saved, read_saved
+from gac_dmc.metrics import RowsError, read_rows, score_row_problem, train_row_problem
 from gac_dmc.stats import bootstrap_ci
-from gac_dmc.workdir import RunPaths, read_json
+from gac_dmc.workdir import RunPaths, open_new
 
 _OUTPUT = flags.DEFINE_string(
     "output", None, "PNG to write; default <the one path given>/plots/learning_curves.png.")
@@ -39,7 +39,7 @@ def find_runs(paths: Iterable[str]) -> list[str]:
 def run_labels(runs: list[str]) -> dict[str, tuple[str, str]]:
     """run -> (task, label): the agent name, plus the agent fields in which runs of that agent
     differ from each other (so a GAC ablation is its own line, not averaged into GAC)."""
-    configs = {run: complete_saved(read_json(RunPaths(run).config)) for run in runs}
+    configs = {run: complete_saved(read_saved(RunPaths(run).config)) for run in runs}
     by_agent = collections.defaultdict(list)
     for run, config in configs.items():
         by_agent[config["agent"]["name"]].append(config["agent"])
@@ -56,9 +56,11 @@ def run_labels(runs: list[str]) -> dict[str, tuple[str, str]]:
 def run_curves(run: str) -> dict[str, dict[int, float]]:
     """{"eval": {step: return}, "explore": {step: return}} of one run."""
     paths = RunPaths(run)
-    return {"eval": {r["step"]: r["return_mean"] for r in read_rows(paths.eval_scores)
-                     if r.get("status") == "ok"},
-            "explore": {r["step"]: r["episode_return"] for r in read_rows(paths.train_metrics)}}
+    return {"eval": {r["step"]: r["return_mean"]
+                     for r in read_rows(paths.eval_scores, score_row_problem)
+                     if r["status"] == "ok"},
+            "explore": {r["step"]: r["episode_return"]
+                        for r in read_rows(paths.train_metrics, train_row_problem)}}
 
 
 def aggregate(curves: list[dict[int, float]]) -> tuple[np.ndarray, ...]:
@@ -107,7 +109,8 @@ def plot(runs: list[str], output: str) -> None:
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(output)), exist_ok=True)
     tmp = output[:-len(".png")] + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
+    with open_new(tmp, binary=True) as f:
+        fig.savefig(f, format="png", dpi=100)
     plt.close(fig)
     os.replace(tmp, output)
 
@@ -131,7 +134,10 @@ def main(argv: list[str]) -> None:
         sys.exit("gac_dmc.plot: error: with several paths, say where to write: --output=<file.png>")
     if not output.endswith(".png"):
         sys.exit(f"gac_dmc.plot: error: --output must end in .png, got {output}")
-    plot(runs, output)
+    try:
+        plot(runs, output)
+    except (ConfigError, RowsError) as e:
+        sys.exit(f"gac_dmc.plot: error: {e}")
     print(f"wrote {output} ({len(runs)} runs)")
 
 

@@ -13,6 +13,8 @@ import sys
 
 import submitit
 
+from gac_dmc.workdir import open_append
+
 _CHILDREN: dict[str, subprocess.Popen] = {}  # live processes of this job; never pickled
 
 
@@ -30,7 +32,7 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
 
     def __call__(self) -> str:
         os.makedirs(os.path.join(self.workdir, "eval"), exist_ok=True)
-        with open(os.path.join(self.workdir, "eval", "evaluator.log"), "a") as log:
+        with open_append(os.path.join(self.workdir, "eval", "evaluator.log")) as log:
             _CHILDREN["eval"] = subprocess.Popen(self.eval_command, stdout=log, stderr=log,
                                                  preexec_fn=_ignore_usr2)
         _CHILDREN["train"] = subprocess.Popen(self.train_command, preexec_fn=_ignore_usr2)

@@ -7,7 +7,7 @@ import fcntl
 import os
 
 from gac_dmc.checkpointing import finalized_steps
-from gac_dmc.metrics import read_rows
+from gac_dmc.metrics import read_rows, score_row_problem
 from gac_dmc.workdir import RunPaths, read_json
 
 
@@ -35,12 +35,12 @@ def _locked(path: str) -> bool:
 
 
 def run_status(workdir: str) -> RunStatus:
-    """State of training and evaluation of one run."""
+    """State of training and evaluation of one run; RowsError for a damaged metrics file."""
     paths = RunPaths(workdir)
     policy_steps = finalized_steps(paths.policy)
-    rows = read_rows(paths.eval_scores)
+    rows = read_rows(paths.eval_scores, score_row_problem)
     scored = {r["step"] for r in rows}
-    ok = [r for r in rows if r.get("status") == "ok"]
+    ok = [r for r in rows if r["status"] == "ok"]
     done = os.path.exists(paths.done)
     if done:
         env_steps = read_json(paths.done)["env_steps"]

@@ -19,9 +19,10 @@ from absl import app, flags, logging
 from ml_collections import ConfigDict, config_flags
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.config import RUNTIME_FIELDS, ConfigError, complete_saved, validate
+from gac_dmc.config import RUNTIME_FIELDS, ConfigError, complete_saved, read_saved, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
-from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, read_json, write_json_atomic
+from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, acquire_lock, open_append,
+                             write_json_atomic)
 
 
 
@@ -286,7 +287,7 @@ def prepare_workdir(config: ConfigDict, workdir: str, allow_config_change: bool)
         raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
     current = config_to_dict(config)
     if os.path.exists(paths.config):
-        saved = read_json(paths.config)
+        saved = read_saved(paths.config)
         changed = config_differences(saved, current)
         if changed and not allow_config_change:
             shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in
@@ -294,7 +295,7 @@ def prepare_workdir(config: ConfigDict, workdir: str, allow_config_change: bool)
             raise ConfigError(f"config differs from {paths.config} ({shown}); rerun with the "
                               "original config, or pass --allow_config_change to resume anyway")
         if changed:
-            with open(paths.config_changes, "a") as f:
+            with open_append(paths.config_changes) as f:
                 f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
                                     "changed": changed}) + "\n")
     write_json_atomic(paths.config, current)
@@ -318,16 +319,17 @@ def main(argv: list[str]) -> None:
         validate(config)
         paths, _lock = prepare_workdir(config, _WORKDIR.value or default_workdir(config),
                                        _ALLOW_CONFIG_CHANGE.value)
-    except (ConfigError, LockHeld) as e:
+    except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     if os.path.exists(paths.done):
         print(f"{paths.root} already finished ({paths.done}); nothing to do")
         return
     from gac_dmc.checkpointing import CheckpointWriteError, IncompatibleCheckpoint
+    from gac_dmc.metrics import RowsError
 
     try:
         sys.exit(Trainer(config, paths).run())
-    except (Diverged, IncompatibleCheckpoint) as e:
+    except (Diverged, IncompatibleCheckpoint, RowsError, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     except (CheckpointWriteError, OSError) as e:
         sys.exit(f"gac_dmc.train: error: {e}; earlier checkpoints are intact: free space or fix "

@@ -7,6 +7,8 @@ import warnings
 
 import numpy as np
 
+from gac_dmc.workdir import open_new
+
 # ffmpeg runs as a subprocess (fork + exec); JAX, loaded by orbax, warns about any fork.
 warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
 
@@ -40,6 +42,7 @@ class Mp4Writer:
         self.path = path
         self._tmp = path[:-len(".mp4")] + ".tmp.mp4"
         os.makedirs(os.path.dirname(path), exist_ok=True)
+        open_new(self._tmp).close()  # ffmpeg then writes a file of ours, never through a link
         self._writer = imageio.get_writer(self._tmp, fps=fps, codec="libx264", quality=7,
                                           macro_block_size=1, ffmpeg_log_level="error")
         self.frames = 0

@@ -15,7 +15,7 @@ from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
-from gac_dmc.workdir import RunPaths
+from gac_dmc.workdir import RunPaths, open_new
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
 _STEP = flags.DEFINE_integer("step", None, "Policy checkpoint (env step) to inspect.")
@@ -65,7 +65,8 @@ def draw(path: str, title: str, grid, q, base, weights, candidates, dims) -> Non
     fig.tight_layout()
     os.makedirs(os.path.dirname(path), exist_ok=True)
     tmp = f"{path}.tmp.png"
-    fig.savefig(tmp, dpi=100)
+    with open_new(tmp, binary=True) as f:
+        fig.savefig(f, format="png", dpi=100)
     plt.close(fig)
     os.replace(tmp, path)
 

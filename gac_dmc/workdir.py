@@ -1,12 +1,14 @@
-"""The layout of a run's folder (see WORKSPACE.md), its lock, and atomic JSON files."""
+"""The layout of a run's folder (see WORKSPACE.md), its lock, atomic JSON files, and opening
+files in it without following symbolic links."""
 
 from __future__ import annotations
 
 import dataclasses
+import errno
 import fcntl
 import json
 import os
-from typing import Any
+from typing import IO, Any
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,10 +77,41 @@ class RunPaths:
         return self._join("eval", "evaluator.lock")
 
 
+class LinkInRunFolder(RuntimeError):
+    """A file of a run folder is a symbolic link; writing it would change what it points to."""
+
+
+def _open_no_follow(path: str, flags: int, mode: str) -> IO:
+    try:
+        fd = os.open(path, flags | os.O_NOFOLLOW | os.O_CLOEXEC, 0o644)
+    except OSError as e:
+        if e.errno == errno.ELOOP:
+            raise LinkInRunFolder(
+                f"{path} is a symbolic link; gac_dmc never writes through a link in a run folder: "
+                "remove the link (put the real file there if it was one), then rerun") from None
+        raise
+    return os.fdopen(fd, mode)
+
+
+def open_append(path: str) -> IO:
+    """Appends to the file at `path`, created if missing; a symbolic link there is refused."""
+    return _open_no_follow(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, "a")
+
+
+def open_new(path: str, binary: bool = False) -> IO:
+    """A new empty file at `path` (a temporary name of ours): whatever stood there, a leftover or
+    a link, is unlinked first, so nothing outside the folder is written or removed."""
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass
+    return _open_no_follow(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, "wb" if binary else "w")
+
+
 def write_json_atomic(path: str, obj: Any) -> None:
     """Readers see the old file or the new one, never a part."""
     tmp = f"{path}.tmp{os.getpid()}"
-    with open(tmp, "w") as f:
+    with open_new(tmp) as f:
         json.dump(obj, f, indent=2, sort_keys=True)
         f.write("\n")
         f.flush()
@@ -95,9 +128,9 @@ class LockHeld(RuntimeError):
     """Another live process holds the workdir."""
 
 
-def acquire_lock(path: str, holder: str = "trainer"):
+def acquire_lock(path: str, holder: str = "trainer") -> IO:
     """An exclusive flock; the kernel drops it when its holder dies, so a crash never leaves it."""
-    handle = open(path, "a+")
+    handle = _open_no_follow(path, os.O_RDWR | os.O_CREAT, "r+")
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

@@ -8,6 +8,7 @@ import sys
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.metrics import RowsError
 from gac_dmc.plot import find_runs
 from gac_dmc.run_status import run_status
 
@@ -30,7 +31,10 @@ def main(argv: list[str]) -> None:
     root = os.path.abspath(_ROOT.value)
     print(f"{'run':<40} {'state':<11} {'env steps':>10} {'scored':>7} {'last':>8} {'best':>8}")
     for run in runs:
-        s = run_status(run)
+        try:
+            s = run_status(run)
+        except RowsError as e:
+            sys.exit(f"status: error: {e}")
         print(f"{os.path.relpath(run, root):<40} {s.state:<11} {s.env_steps:>10} "
               f"{s.scored:>3}/{s.policy_checkpoints:<3} {_fmt(s.last_return):>8} "
               f"{_fmt(s.best_return):>8}")

@@ -20,6 +20,7 @@ from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser, refuse_repeated_tuple_overrides
 from gac_dmc.config import ConfigError, validate
+from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
 
 _CONFIG = flags.DEFINE_string("config", "configs/base.py", "Config file (as for gac_dmc.train).")
@@ -225,7 +226,10 @@ def main(argv: list[str]) -> None:
             print(slurm_script(make_executor("slurm", folder, preview=True), len(runs)))
         print(f"{len(runs)} runs")
         return
-    todo = [r for r in runs if run_status(r.workdir).state != "done"]
+    try:
+        todo = [r for r in runs if run_status(r.workdir).state != "done"]
+    except RowsError as e:
+        sys.exit(f"sweep: error: {e}")
     print(f"{len(runs)} runs: {len(runs) - len(todo)} finished, {len(todo)} to run", flush=True)
     if not todo:
         return

@@ -298,3 +298,91 @@ def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
         f"gac_dmc.evaluate: error: {tmp_path / 'empty'} has no policy checkpoints in "
         f"{tmp_path / 'empty' / 'policy'}"]
     assert not (tmp_path / "empty" / "eval").exists()
+
+
+def _failed_score(step):
+    return {"step": step, "status": "failed", "error": "planted", "evaluated_at": 0.0}
+
+
+@pytest.mark.parametrize("bad", ["GARBAGE", '{"foo": 1}', "[1, 2]"])
+@pytest.mark.parametrize("program", ["train", "evaluate"])
+def test_a_bad_line_in_a_metrics_file_is_one_line_and_loses_no_row(tiny_run, tmp_path, program,
+                                                                   bad):
+    """Neither the rows after a damaged line are dropped nor a traceback printed; the file stays
+    as it was, for the user to repair."""
+    workdir = str(tmp_path / "run")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    if program == "train":
+        os.remove(paths.done)
+        path = paths.train_metrics
+        row = read_rows(path)[0]
+        good = [{**row, "step": 400}, row]
+    else:
+        path = paths.eval_scores
+        os.makedirs(paths.eval_dir)
+        good = [_failed_score(0), _failed_score(800)]
+    content = f"{json.dumps(good[0])}\n{bad}\n{json.dumps(good[1])}\n"
+    with open(path, "w") as f:
+        f.write(content)
+    proc = (run_train(workdir, check=False) if program == "train" else
+            run_evaluate(f"--workdir={workdir}", "--once", check=False))
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode != 0 and len(lines) == 1, lines
+    assert lines[0].startswith(f"gac_dmc.{program}: error: {path} line 2 is not a row (")
+    assert lines[0].endswith("repair or delete that line, then rerun")
+    assert open(path).read() == content
+
+
+@pytest.mark.parametrize("content, problem", [
+    ("{not json", "is not JSON (Expecting property name"),
+    ("[1, 2]", "is not a JSON object holding the run's task and agent"),
+])
+def test_a_damaged_config_json_is_one_line(tiny_run, tmp_path, content, problem):
+    workdir = str(tmp_path / "run")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    with open(paths.config, "w") as f:
+        f.write(content)
+    proc = run_train(workdir, check=False)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode != 0 and len(lines) == 1, lines
+    assert lines[0].startswith(f"gac_dmc.train: error: {paths.config} {problem}")
+    assert open(paths.config).read() == content
+
+
+def _plant_link(path, target):
+    target.write_text("precious\n")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    if os.path.lexists(path):
+        os.remove(path)
+    os.symlink(target, path)
+
+
+@pytest.mark.parametrize("name, refused", [
+    ("trainer.lock", True), ("metrics/train.jsonl.tmp", False),
+    ("eval/evaluator.lock", True), ("eval/scores.jsonl.tmp", False),
+])
+def test_a_symlink_in_a_run_folder_is_never_written_through(tiny_run, tmp_path, name, refused):
+    """A lock that is a link is refused in one line; a temporary file that is a link is replaced
+    by a file of the run's own. The target outside the folder is never touched."""
+    workdir = str(tmp_path / "run")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    os.remove(paths.done)  # the trainer resumes at 1200 and finishes: it rewrites train.jsonl
+    target = tmp_path / "outside"
+    link = os.path.join(workdir, name)
+    _plant_link(link, target)
+    proc = (run_evaluate(f"--workdir={workdir}", "--once", check=False) if name.startswith("eval")
+            else run_train(workdir, check=False))
+    assert target.read_text() == "precious\n"
+    if refused:
+        program = "evaluate" if name.startswith("eval") else "train"
+        assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
+            f"gac_dmc.{program}: error: {link} is a symbolic link; gac_dmc never writes through "
+            "a link in a run folder: remove the link (put the real file there if it was one), "
+            "then rerun"]
+        assert os.path.islink(link)
+    else:
+        assert proc.returncode == 0, proc.stderr
+        assert not os.path.lexists(link)
