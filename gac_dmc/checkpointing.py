@@ -1,11 +1,13 @@
 """Orbax checkpoints of nested dicts of numpy arrays and JSON values; nothing is pickled.
 
 A tree is saved as two orbax items: `arrays`, a flat dict of the non-empty numpy arrays keyed by
-their path, and `tree`, JSON holding everything else with each array replaced by a reference.
+their path, and `meta`, JSON holding everything else with each array replaced by a reference.
+Every array and the JSON itself carry a CRC32, verified on every read.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import os
 import sys
@@ -14,7 +16,9 @@ from typing import Any
 
 import numpy as np
 
-FORMAT_VERSION = 1
+# 2 added the checksum of meta's JSON; format 1 (arrays checksummed only) is still read.
+FORMAT_VERSION = 2
+READABLE_FORMATS = (1, 2)
 _ARRAY, _EMPTY = "__array__", "__empty_array__"
 
 
@@ -32,6 +36,12 @@ class CheckpointWriteError(RuntimeError):
 
 def _crc32(array: np.ndarray) -> int:
     return zlib.crc32(np.ascontiguousarray(array).view(np.uint8).reshape(-1))
+
+
+def _json_crc32(meta: dict[str, Any]) -> int:
+    """Of meta's JSON without its own checksum; sorted keys, as json reads it back."""
+    content = {k: v for k, v in meta.items() if k != "crc32"}
+    return zlib.crc32(json.dumps(content, sort_keys=True).encode())
 
 
 def _drop_closed_loop_errors(default_hook):
@@ -148,6 +158,7 @@ class CheckpointStore:
         skeleton, arrays = split_tree(tree)
         meta = {"format_version": FORMAT_VERSION, "step": step, "metadata": metadata,
                 "tree": skeleton}
+        meta["crc32"] = _json_crc32(meta)
         items = {"meta": ocp.args.JsonSave(meta)}
         if arrays:
             items["arrays"] = ocp.args.PyTreeSave(arrays)
@@ -199,10 +210,15 @@ def restore_path(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
         meta = ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(os.path.join(path, "meta"))
     except Exception as e:  # orbax raises many types for unreadable files
         raise CheckpointError(f"cannot read {path}/meta: {e}") from e
-    if meta.get("format_version") != FORMAT_VERSION:
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{path}/meta is not a JSON object")
+    if meta.get("format_version") not in READABLE_FORMATS:
         raise IncompatibleCheckpoint(
             f"{path} has checkpoint format {meta.get('format_version')!r}, this gac_dmc reads "
-            f"format {FORMAT_VERSION}; use the gac_dmc version that wrote it")
+            f"formats {', '.join(map(str, READABLE_FORMATS))}; use the gac_dmc version that "
+            "wrote it")
+    if meta["format_version"] >= 2 and meta.get("crc32") != _json_crc32(meta):
+        raise CheckpointError(f"{path} is corrupt: meta fails its checksum")
     arrays: dict[str, np.ndarray] = {}
     if os.path.isdir(os.path.join(path, "arrays")):
         try:

@@ -260,7 +260,7 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
     proc = run_evaluate(f"--workdir={workdir}", "--once", check=False)
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode != 0 and len(lines) == 1, lines
-    assert "has checkpoint format 99, this gac_dmc reads format 1" in lines[0]
+    assert "has checkpoint format 99, this gac_dmc reads formats 1, 2" in lines[0]
     assert [r["step"] for r in read_rows(RunPaths(workdir).eval_scores)] == [0]
 
 
@@ -386,3 +386,46 @@ def test_a_symlink_in_a_run_folder_is_never_written_through(tiny_run, tmp_path, 
     else:
         assert proc.returncode == 0, proc.stderr
         assert not os.path.lexists(link)
+
+
+def _edit_meta(step_folder, edit):
+    path = os.path.join(step_folder, "meta", "metadata")
+    meta = json.load(open(path))
+    edit(meta)
+    json.dump(meta, open(path, "w"))
+
+
+def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run, tmp_path):
+    """The episode counter is a JSON scalar of the full checkpoint, not an array: the checksum of
+    meta catches it, and the trainer quarantines the step as for a damaged array."""
+    workdir = str(tmp_path / "run")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    os.remove(paths.done)
+    newest = os.path.join(paths.checkpoints, "1200")
+    _edit_meta(newest, lambda meta: meta["tree"]["loop"].update(episode=7))
+    proc = run_train(workdir)
+    assert proc.stderr.strip().splitlines() == [
+        f"warning: {newest} is corrupt: meta fails its checksum; moved it to {newest}.corrupt and "
+        "falling back to the previous full checkpoint"]
+    assert "resumed from full checkpoint at env step 800" in proc.stdout
+    expected_tree, expected_rows = final_state(tiny_run)
+    tree, rows = final_state(workdir)
+    assert_same(expected_tree, tree)
+    assert rows == expected_rows
+
+
+def test_a_format_1_checkpoint_still_restores(tmp_path):
+    """Format 1 (arrays checksummed, meta not) is what earlier gac_dmc wrote."""
+    store = CheckpointStore(str(tmp_path / "ck"))
+    tree = {"w": np.arange(5, dtype=np.float32), "loop": {"episode": 3}}
+    store.save(1, tree, {"kind": "full"})
+
+    def as_format_1(meta):
+        meta["format_version"] = 1
+        del meta["crc32"]
+
+    _edit_meta(str(tmp_path / "ck" / "1"), as_format_1)
+    restored, metadata = store.restore(1)
+    assert_same(tree, restored)
+    assert metadata == {"kind": "full"}
