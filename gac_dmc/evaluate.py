@@ -1,7 +1,8 @@
 """Scores policy checkpoints in a process of its own: `python -m gac_dmc.evaluate --workdir=<run>`.
 
 Follows the run (default) and scores every policy checkpoint once, in step order, until the trainer's
-DONE marker is there and all are scored; `--once` scores what exists and exits; `--checkpoint=<step
+DONE marker is there and all are scored (a folder that is not a run yet is refused, or with
+`--wait_for_run` waited for); `--once` scores what exists and exits; `--checkpoint=<step
 folder>` scores one checkpoint from anywhere. Writes only `<workdir>/eval/` (see WORKSPACE.md).
 """
 
@@ -37,6 +38,9 @@ _WIDTH = flags.DEFINE_integer("video_width", 320, "Video width in pixels.")
 _FPS = flags.DEFINE_float("video_fps", 0.0, "Video frame rate; 0 plays in real time (one frame "
                           "per agent step, so fps = 1 / (control timestep * action repeat)).")
 _POLL = flags.DEFINE_float("poll_seconds", 10.0, "How often to look for new checkpoints.")
+_WAIT_FOR_RUN = flags.DEFINE_bool(
+    "wait_for_run", False, "Following: wait for a trainer to start the run (write its config.json) "
+    "instead of refusing a folder that is not a run yet.")
 
 
 class EvalError(RuntimeError):
@@ -175,16 +179,25 @@ def main(argv: list[str]) -> None:
     try:
         if _NUM_EPISODES.value <= 0 or _VIDEO_EVERY.value < 0 or _POLL.value <= 0:
             raise EvalError("--num_episodes and --poll_seconds must be positive, --video_every >= 0")
+        if _WAIT_FOR_RUN.value and _ONCE.value:
+            raise EvalError("--wait_for_run is for following a run; it does not go with --once")
         if _CHECKPOINT.value:
             _score_one(_CHECKPOINT.value, _OUTPUT_DIR.value)
             return
         if not _WORKDIR.value:
             raise EvalError("pass --workdir=<run folder> (or --checkpoint=<policy checkpoint>)")
         paths = RunPaths(os.path.abspath(_WORKDIR.value))
+        if _WAIT_FOR_RUN.value and not os.path.exists(paths.config):
+            print(f"waiting for a run to start in {_WORKDIR.value} (no config.json yet)", flush=True)
+            while not os.path.exists(paths.config):
+                time.sleep(_POLL.value)
         if not os.path.isdir(paths.root):
             raise EvalError(f"workdir {_WORKDIR.value} does not exist")
         if _ONCE.value and not finalized_steps(paths.policy):
             raise EvalError(f"{_WORKDIR.value} has no policy checkpoints in {paths.policy}")
+        if not _ONCE.value and not os.path.exists(paths.config):
+            raise EvalError(f"{_WORKDIR.value} is not a gac_dmc run (no config.json): check "
+                            "--workdir, or pass --wait_for_run to wait for a trainer to start it")
         Evaluator(paths).run(_ONCE.value, _POLL.value)
     except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint, RowsError,
             LinkInRunFolder) as e:

@@ -110,8 +110,9 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                          f"--config.task={task}", f"--config.agent.name={agent}",
                          f"--config.seed={seed}", f"--config.num_threads={threads}", *overrides,
                          f"--workdir={workdir}")
+                # The job starts the evaluator first; the trainer then creates the run.
                 evaluate = (sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={workdir}",
-                            *shlex.split(eval_flags))
+                            "--wait_for_run", *shlex.split(eval_flags))
                 runs.append(Run(task, agent, seed, workdir, train, evaluate))
     return runs
 

@@ -102,6 +102,35 @@ def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path):
     assert [r["step"] for r in read_rows(RunPaths(workdir).eval_scores)] == [0, 400, 800, 1200]
 
 
+def test_follow_mode_refuses_a_folder_that_is_not_a_run(tmp_path):
+    """An empty or foreign folder would otherwise get an eval/ folder and a silent wait forever."""
+    for folder in (tmp_path / "empty", tmp_path / "foreign"):
+        folder.mkdir()
+        if folder.name == "foreign":
+            (folder / "notes.txt").write_text("not a run\n")
+        proc = run_evaluate(f"--workdir={folder}", check=False, timeout=120)
+        assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
+            f"gac_dmc.evaluate: error: {folder} is not a gac_dmc run (no config.json): check "
+            "--workdir, or pass --wait_for_run to wait for a trainer to start it"]
+        assert not (folder / "eval").exists()
+
+
+def test_wait_for_run_says_so_once_and_scores_the_run_once_it_starts(tiny_run, tmp_path):
+    workdir = tmp_path / "later"
+    proc = subprocess.Popen(evaluate_command(f"--workdir={workdir}", "--wait_for_run"), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline() == f"waiting for a run to start in {workdir} (no config.json " \
+                                     "yet)\n"
+    assert not workdir.exists()  # nothing written while waiting
+    staged = tmp_path / "staged"
+    shutil.copytree(tiny_run, staged, ignore=shutil.ignore_patterns("eval"))
+    os.rename(staged, workdir)  # the whole finished run appears at once
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 0, err
+    assert "waiting" not in out
+    assert [r["step"] for r in read_rows(RunPaths(str(workdir)).eval_scores)] == [0, 400, 800, 1200]
+
+
 def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     out = str(tmp_path / "scored")
     proc = run_evaluate(f"--checkpoint={tiny_run}/policy/800", f"--output_dir={out}",
@@ -130,6 +159,7 @@ def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):
     (("--workdir=/nonexistent/run", "--once"), "workdir /nonexistent/run does not exist"),
     (("--num_episodes=0",), "--num_episodes and --poll_seconds must be positive"),
     ((), "pass --workdir=<run folder>"),
+    (("--workdir=x", "--once", "--wait_for_run"), "--wait_for_run is for following a run"),
 ])
 def test_bad_input_is_one_line(flags, message):
     proc = run_evaluate(*flags, check=False)
