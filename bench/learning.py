@@ -21,6 +21,7 @@ from absl import app, flags
 from gac_dmc import results
 from gac_dmc.cli import parse_seeds
 from gac_dmc.config import ConfigError
+from gac_dmc.metrics import RowsError
 from learning_table import anchor_comparison, differences, read_anchors, table
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -136,7 +137,7 @@ def main(argv: list[str]) -> None:
             run_grid()
         rows = results.select(results.read(_RESULTS.value), benchmark=_BENCHMARK.value,
                               seed=parse_seeds(_SEEDS.value))
-    except (results.ResultsError, ConfigError) as e:
+    except (results.ResultsError, ConfigError, RowsError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
     steps, tasks, agents = _ENV_STEPS.value, _TASKS.value, _AGENTS.value
     anchors = read_anchors(_ANCHORS.value, steps)

@@ -15,7 +15,9 @@ import numpy as np
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.config import ConfigError
 from gac_dmc.curves import Groups, load_groups
+from gac_dmc.metrics import RowsError
 from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci, interquartile_mean
 
@@ -101,7 +103,7 @@ def main(argv: list[str]) -> None:
         sys.exit(f"gac_dmc.compare: error: no such folder or results CSV: {source}")
     try:
         groups = load_groups([source], _VARIANTS.value)
-    except ResultsError as e:
+    except (ResultsError, RowsError, ConfigError) as e:
         sys.exit(f"gac_dmc.compare: error: {e}")
     if not any(run_scores(c["eval"]) for labels in groups.values() for runs in labels.values()
                for c in runs):

@@ -11,9 +11,9 @@ import csv
 import os
 from typing import Iterable
 
-from gac_dmc.config import complete_saved
-from gac_dmc.metrics import read_rows
-from gac_dmc.workdir import RunPaths, read_json
+from gac_dmc.config import complete_saved, read_saved
+from gac_dmc.metrics import read_rows, score_row_problem, train_row_problem
+from gac_dmc.workdir import RunPaths
 
 Curve = dict[str, dict[int, float]]  # "eval" (and for run folders "explore") -> {step: return}
 Groups = dict[str, dict[str, list[Curve]]]  # task -> label -> one curve per run
@@ -34,7 +34,7 @@ def find_runs(paths: Iterable[str]) -> list[str]:
 def run_labels(runs: list[str]) -> dict[str, tuple[str, str]]:
     """run -> (task, label): the agent name, plus the agent fields in which runs of that agent
     differ from each other (so a GAC ablation is its own line, not averaged into GAC)."""
-    configs = {run: complete_saved(read_json(RunPaths(run).config)) for run in runs}
+    configs = {run: complete_saved(read_saved(RunPaths(run).config)) for run in runs}
     by_agent = collections.defaultdict(list)
     for run, config in configs.items():
         by_agent[config["agent"]["name"]].append(config["agent"])
@@ -51,9 +51,11 @@ def run_labels(runs: list[str]) -> dict[str, tuple[str, str]]:
 def run_curve(run: str) -> Curve:
     """The evaluation and exploration returns of one run folder."""
     paths = RunPaths(run)
-    return {"eval": {r["step"]: r["return_mean"] for r in read_rows(paths.eval_scores)
-                     if r.get("status") == "ok"},
-            "explore": {r["step"]: r["episode_return"] for r in read_rows(paths.train_metrics)}}
+    return {"eval": {r["step"]: r["return_mean"]
+                     for r in read_rows(paths.eval_scores, score_row_problem)
+                     if r["status"] == "ok"},
+            "explore": {r["step"]: r["episode_return"]
+                        for r in read_rows(paths.train_metrics, train_row_problem)}}
 
 
 def run_groups(runs: list[str]) -> Groups:

@@ -1,13 +1,13 @@
 """Scores policy checkpoints in a process of its own: `python -m gac_dmc.evaluate --workdir=<run>`.
 
 Follows the run (default) and scores every policy checkpoint once, in step order, until the trainer's
-DONE marker is there and all are scored; `--once` scores what exists and exits; `--checkpoint=<step
+DONE marker is there and all are scored (a folder that is not a run yet is refused, or with
+`--wait_for_run` waited for); `--once` scores what exists and exits; `--checkpoint=<step
 folder>` scores one checkpoint from anywhere. Writes only `<workdir>/eval/` (see WORKSPACE.md).
 """
 
 from __future__ import annotations
 
-import math
 import os
 import sys
 import time
@@ -17,10 +17,12 @@ from absl import app, flags, logging
 
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
+from gac_dmc.metrics import RowsError
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.video import RenderError
-from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, read_json, write_json_atomic
+from gac_dmc.workdir import LinkInRunFolder, LockHeld, RunPaths, acquire_lock, write_json_atomic
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
 _CHECKPOINT = flags.DEFINE_string(
@@ -42,6 +44,9 @@ _WIDTH = flags.DEFINE_integer("video_width", 320, "Video width in pixels.")
 _FPS = flags.DEFINE_float("video_fps", 0.0, "Video frame rate; 0 plays in real time (one frame "
                           "per agent step, so fps = 1 / (control timestep * action repeat)).")
 _POLL = flags.DEFINE_float("poll_seconds", 10.0, "How often to look for new checkpoints.")
+_WAIT_FOR_RUN = flags.DEFINE_bool(
+    "wait_for_run", False, "Following: wait for a trainer to start the run (write its config.json) "
+    "instead of refusing a folder that is not a run yet.")
 
 
 class EvalError(RuntimeError):
@@ -61,7 +66,7 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0,
         action, _ = agent.act(time_step.observation, "eval")
         time_step = env.step(action)
         total += float(time_step.reward)
-        steps += 1
+        steps += env.last_control_steps()
         if video is not None:
             video.add(render_frame(env.physics, height, width, camera_id))
     return total, steps
@@ -99,7 +104,7 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
             video.close()
             video_frames = video.frames
         returns.append(ret)
-        lengths.append(length * config["action_repeat"])
+        lengths.append(length)
     r = np.asarray(returns)
     return {"step": step, "status": "ok", "return_mean": float(r.mean()),
             "return_std": float(r.std()), "return_min": float(r.min()),
@@ -114,20 +119,20 @@ class Evaluator:
     """Scores a run's policy checkpoints into <workdir>/eval, resuming from its own rows."""
 
     def __init__(self, paths: RunPaths):
-        from gac_dmc.metrics import MetricsWriter, read_rows, truncate_rows
+        from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
         from gac_dmc.video import remove_partial_videos
 
         self.paths = paths
-        config = read_json(paths.config) if os.path.exists(paths.config) else {}
+        config = read_saved(paths.config) if os.path.exists(paths.config) else {}
         self.final_step = config.get("num_env_steps")  # the trainer's last policy checkpoint
         os.makedirs(paths.eval_dir, exist_ok=True)
         self._lock = acquire_lock(paths.eval_lock, holder="evaluator")
-        truncate_rows(paths.eval_scores, math.inf)  # drops a row torn by a kill
-        rows = read_rows(paths.eval_scores)
+        rows = read_rows(paths.eval_scores, score_row_problem)
         self.scored = {r["step"] for r in rows}
         ok = [r for r in rows if r["status"] == "ok"]
         self.best = max(ok, key=lambda r: r["return_mean"], default=None)
         remove_partial_videos(paths.eval_videos)
+        # Rewrites the rows read above without a row torn by a kill, then appends.
         self.writer = MetricsWriter(paths.eval_scores, paths.eval_tensorboard,
                                     max(self.scored, default=-1))
 
@@ -189,18 +194,28 @@ def main(argv: list[str]) -> None:
     try:
         if _NUM_EPISODES.value <= 0 or (_VIDEO_EVERY.value or 0) < 0 or _POLL.value <= 0:
             raise EvalError("--num_episodes and --poll_seconds must be positive, --video_every >= 0")
+        if _WAIT_FOR_RUN.value and _ONCE.value:
+            raise EvalError("--wait_for_run is for following a run; it does not go with --once")
         if _CHECKPOINT.value:
             _score_one(_CHECKPOINT.value, _OUTPUT_DIR.value)
             return
         if not _WORKDIR.value:
             raise EvalError("pass --workdir=<run folder> (or --checkpoint=<policy checkpoint>)")
         paths = RunPaths(os.path.abspath(_WORKDIR.value))
+        if _WAIT_FOR_RUN.value and not os.path.exists(paths.config):
+            print(f"waiting for a run to start in {_WORKDIR.value} (no config.json yet)", flush=True)
+            while not os.path.exists(paths.config):
+                time.sleep(_POLL.value)
         if not os.path.isdir(paths.root):
             raise EvalError(f"workdir {_WORKDIR.value} does not exist")
         if _ONCE.value and not finalized_steps(paths.policy):
             raise EvalError(f"{_WORKDIR.value} has no policy checkpoints in {paths.policy}")
+        if not _ONCE.value and not os.path.exists(paths.config):
+            raise EvalError(f"{_WORKDIR.value} is not a gac_dmc run (no config.json): check "
+                            "--workdir, or pass --wait_for_run to wait for a trainer to start it")
         Evaluator(paths).run(_ONCE.value, _POLL.value)
-    except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint) as e:
+    except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint, RowsError,
+            LinkInRunFolder, ConfigError) as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
 
 
@@ -208,7 +223,7 @@ def _score_one(path: str, output_dir: str | None) -> None:
     import json
 
     from gac_dmc.checkpointing import CheckpointError
-    from gac_dmc.metrics import MetricsWriter, read_rows
+    from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
 
     path = os.path.abspath(path)
     step = int(os.path.basename(path)) if os.path.basename(path).isdigit() else 0
@@ -221,7 +236,7 @@ def _score_one(path: str, output_dir: str | None) -> None:
     print(json.dumps(row))
     if output_dir:
         scores = os.path.join(output_dir, "scores.jsonl")
-        last = max((r["step"] for r in read_rows(scores)), default=-1)
+        last = max((r["step"] for r in read_rows(scores, score_row_problem)), default=-1)
         writer = MetricsWriter(scores, os.path.join(output_dir, "tensorboard"), last)
         writer.write(row)
         writer.close()

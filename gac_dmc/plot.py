@@ -15,9 +15,12 @@ import numpy as np
 from absl import app, flags, logging
 
 from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.config import ConfigError
 from gac_dmc.curves import Anchors, Groups, find_runs, load_groups, read_anchors
+from gac_dmc.metrics import RowsError
 from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci
+from gac_dmc.workdir import open_new
 
 _OUTPUT = flags.DEFINE_string(
     "output", None, "PNG to write; default <the one folder given>/plots/learning_curves.png.")
@@ -86,7 +89,8 @@ def plot(groups: Groups, output: str, anchors: Anchors | None = None) -> None:
     fig.tight_layout()
     os.makedirs(os.path.dirname(os.path.abspath(output)), exist_ok=True)
     tmp = output[:-len(".png")] + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
+    with open_new(tmp, binary=True) as f:
+        fig.savefig(f, format="png", dpi=100)
     plt.close(fig)
     os.replace(tmp, output)
 

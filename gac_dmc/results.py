@@ -11,8 +11,9 @@ import csv
 import os
 from typing import Any, Iterable
 
-from gac_dmc.metrics import read_rows
-from gac_dmc.workdir import RunPaths, read_json
+from gac_dmc.config import read_saved
+from gac_dmc.metrics import read_rows, score_row_problem
+from gac_dmc.workdir import RunPaths
 
 COLUMNS = ("benchmark", "task", "agent", "variant", "seed", "env_steps", "eval_return",
            "eval_return_std", "num_episodes", "commit")
@@ -55,8 +56,8 @@ def read(path: str) -> list[dict[str, Any]]:
 def run_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[dict[str, Any]]:
     """The rows of one run folder: each successfully scored policy checkpoint, in step order."""
     paths = RunPaths(workdir)
-    config = read_json(paths.config)
-    scores = sorted((r for r in read_rows(paths.eval_scores) if r.get("status") == "ok"),
+    config = read_saved(paths.config)
+    scores = sorted((r for r in read_rows(paths.eval_scores, score_row_problem) if r["status"] == "ok"),
                     key=lambda r: r["step"])
     return [{"benchmark": benchmark, "task": config["task"], "agent": config["agent"]["name"],
              "variant": variant, "seed": int(config["seed"]), "env_steps": int(r["step"]),

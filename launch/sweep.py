@@ -18,8 +18,9 @@ import time
 
 from absl import app, flags, logging
 
-from gac_dmc.cli import one_line_flags_parser, parse_seeds
+from gac_dmc.cli import one_line_flags_parser, parse_seeds, refuse_repeated_tuple_overrides
 from gac_dmc.config import ConfigError, validate
+from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
 
 _CONFIG = flags.DEFINE_string("config", "configs/base.py", "Config file (as for gac_dmc.train).")
@@ -73,6 +74,7 @@ def load_config(config_file: str, overrides: list[str]):
     config_flags.DEFINE_config_file("config", None, flag_values=values, sys_argv=argv)
     try:
         values(argv)
+        refuse_repeated_tuple_overrides(argv, values)
     except (flags.Error, AttributeError, KeyError, ValueError, TypeError, OSError) as e:
         raise ConfigError(f"bad config or override: {' '.join(str(e).split())}") from None
     return values.config
@@ -100,8 +102,9 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                          f"--config.task={task}", f"--config.agent.name={agent}",
                          f"--config.seed={seed}", f"--config.num_threads={threads}", *overrides,
                          f"--workdir={workdir}")
+                # The job starts the evaluator first; the trainer then creates the run.
                 evaluate = (sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={workdir}",
-                            *shlex.split(eval_flags))
+                            "--wait_for_run", *shlex.split(eval_flags))
                 runs.append(Run(task, agent, seed, workdir, train, evaluate))
     return runs
 
@@ -231,7 +234,10 @@ def main(argv: list[str]) -> None:
             print(slurm_script(make_executor("slurm", folder, preview=True), len(runs)))
         print(f"{len(runs)} runs")
         return
-    todo = [r for r in runs if run_status(r.workdir).state != "done"]
+    try:
+        todo = [r for r in runs if run_status(r.workdir).state != "done"]
+    except RowsError as e:
+        sys.exit(f"sweep: error: {e}")
     print(f"{len(runs)} runs: {len(runs) - len(todo)} finished, {len(todo)} to run", flush=True)
     if not todo:
         return
