@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import ml_collections
 
-from gac_dmc.agents import AGENTS
+from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, readers
 from gac_dmc.agents.base import WARMUP_ACTIONS
 from gac_dmc.agents.gac import Q_CHOICES
 from gac_dmc.agents.sac import TEMPERATURE_LOSSES, UPDATE_ORDERS
@@ -148,6 +148,19 @@ def _check_tuple_types(config: ml_collections.ConfigDict, defaults: ml_collectio
                                   f"{'whole numbers' if whole else 'numbers'}, got {value!r}")
 
 
+def _read_by_the_agent(config: ml_collections.ConfigDict,
+                       defaults: ml_collections.ConfigDict) -> None:
+    """A field set away from its default must be one the chosen agent reads: otherwise it would
+    be silently dropped (num_samples with sac, alpha_lr with td3)."""
+    name = config.agent.name
+    for field in config.agent:
+        if (field not in TRAINER_FIELDS and field not in FIELDS[name]
+                and config.agent[field] != defaults.agent[field]):
+            raise ConfigError(
+                f"config.agent.{field}={config.agent[field]!r} is not read by {name}; the agents "
+                f"that read it: {', '.join(readers(field))}; drop the setting or pick one of them")
+
+
 def validate(config: ml_collections.ConfigDict) -> None:
     """Reject values that cannot work before any file is written or any environment is built."""
     from gac_dmc.envs import suite_tasks  # dm_control import is slow; only needed here
@@ -159,7 +172,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
     if config.agent.name not in AGENTS:
         raise ConfigError(
             f"unknown agent {config.agent.name!r}; valid agents: {', '.join(sorted(AGENTS))}")
-    _check_tuple_types(config, base_config(config.task))
+    defaults = base_config(config.task)
+    _check_tuple_types(config, defaults)
     _positive(config, ("num_env_steps", "action_repeat", "batch_size", "replay_capacity",
                        "eval_interval", "checkpoint_interval", "keep_checkpoints",
                        "updates_per_env_step", "agent.num_critics", "agent.actor_lr",
@@ -226,6 +240,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
         raise ConfigError(f"config.device must be auto, cpu or cuda, got {config.device!r}")
     if config.num_threads < 0:
         raise ConfigError(f"config.num_threads must be >= 0 (0 = auto), got {config.num_threads}")
+    _read_by_the_agent(config, defaults)
 
 
 def read_saved(path: str) -> dict:

@@ -14,7 +14,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY = ("--config.agent.hidden_dims=32,32", "--config.batch_size=32",
         "--config.warmup_steps=400", "--config.num_env_steps=1200",
         "--config.eval_interval=400", "--config.checkpoint_interval=400",
-        "--config.num_threads=1", "--config.agent.num_samples=8")
+        "--config.num_threads=1")
 
 
 def config_file(name: str):

@@ -96,3 +96,33 @@ def test_resume_check_tolerates_fields_added_later_at_their_default():
     assert config_differences(saved, current) == {"agent.q_choice": ["max", "random"]}
     saved["num_threads"] = 7  # runtime-only fields never count
     assert config_differences(saved, current) == {"agent.q_choice": ["max", "random"]}
+
+
+def test_each_agent_reads_exactly_its_listed_fields_and_every_field_has_a_reader():
+    import inspect
+
+    from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS
+
+    for name, cls in AGENTS.items():
+        accepted = set()
+        for klass in cls.__mro__:
+            if "__init__" in vars(klass):
+                accepted |= {p.name for p in inspect.signature(klass.__init__).parameters.values()
+                             if p.kind is p.KEYWORD_ONLY or p.default is not p.empty}
+        assert set(FIELDS[name]) == accepted - {"device", "seed", "obs_dim", "act_dim"}, name
+    fields = set(base_config().agent)
+    assert fields == set(TRAINER_FIELDS).union(*FIELDS.values())  # no dead fields
+
+
+def test_a_field_the_agent_does_not_read_is_refused_naming_its_readers():
+    for agent, field, value, readers in (("sac", "num_samples", 64, "gac"),
+                                         ("td3", "alpha_lr", 1e-4, "sac, gac, oac"),
+                                         ("gac", "reward_shifts", (0.0,), "rrs")):
+        config = base_config()
+        config.agent.name = agent
+        config.agent[field] = value
+        with pytest.raises(ConfigError, match=f"config.agent.{field}=.* is not read by {agent}; "
+                                              f"the agents that read it: {readers}"):
+            validate(config)
+        config.agent.name = readers.split(", ")[0]
+        validate(config)

@@ -1,8 +1,12 @@
-"""Agents by name, and construction from a config's `agent` section."""
+"""Agents by name, and the explicit route from a config's `agent` section to an agent.
+
+Each agent reads exactly the fields listed for it in FIELDS, passed to its constructor; the
+trainer reads TRAINER_FIELDS for every agent. A field that the chosen agent does not read is
+refused by gac_dmc.config.validate when it is set away from its default.
+"""
 
 from __future__ import annotations
 
-import inspect
 from typing import Any
 
 from gac_dmc.agents.gac import GAC
@@ -13,18 +17,31 @@ from gac_dmc.agents.td3 import TD3
 
 AGENTS = {"gac": GAC, "sac": SAC, "td3": TD3, "oac": OAC, "rrs": RRS}
 
+_NETWORKS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
+             "actor_width", "init")
+_TRAINING = ("actor_lr", "critic_lr", "gamma", "tau", "weight_decay", "bf16", "normalize_obs",
+             "warmup_actions")
+_SOFT = ("alpha_lr", "init_alpha", "target_entropy", "target_pessimism", "log_std_min",
+         "log_std_max", "log_std_squash", "update_order", "temperature_loss")  # SAC's trainer
+_DETERMINISTIC = ("policy_noise", "noise_clip", "policy_delay", "exploration_noise")  # TD3's
+FIELDS = {
+    "sac": _NETWORKS + _TRAINING + _SOFT,
+    "gac": _NETWORKS + _TRAINING + _SOFT + ("num_samples", "sample_range", "beta",
+                                            "epoch_env_steps", "q_choice", "greedy"),
+    "oac": _NETWORKS + _TRAINING + _SOFT + ("beta_ub", "delta"),
+    "td3": _NETWORKS + _TRAINING + _DETERMINISTIC,
+    "rrs": _NETWORKS + _TRAINING + _DETERMINISTIC + ("reward_shifts", "redraw_env_steps"),
+}
+TRAINER_FIELDS = ("name", "n_step")  # n_step: the replay's n-step windows, for every agent
 
-def agent_kwargs(agent_cls: type, agent_config: Any) -> dict[str, Any]:
-    """The config fields this agent's constructor takes; the rest belong to other agents."""
-    accepted = set()
-    for cls in agent_cls.__mro__:
-        if "__init__" in vars(cls):
-            accepted |= set(inspect.signature(cls.__init__).parameters)
-    return {k: (tuple(v) if isinstance(v, list) else v)
-            for k, v in agent_config.items() if k in accepted and k != "name"}
+
+def readers(field: str) -> list[str]:
+    """The agents whose constructors read config.agent.<field>."""
+    return [name for name, fields in FIELDS.items() if field in fields]
 
 
 def make_agent(agent_config: Any, obs_dim: int, act_dim: int, *, device: str, seed: int):
-    """Builds `agent_config.name` with its hyperparameters from the config."""
-    cls = AGENTS[agent_config.name]
-    return cls(obs_dim, act_dim, **agent_kwargs(cls, agent_config), device=device, seed=seed)
+    """Builds `agent_config.name` from exactly the fields FIELDS lists for it."""
+    kwargs = {k: tuple(agent_config[k]) if isinstance(agent_config[k], list) else agent_config[k]
+              for k in FIELDS[agent_config.name]}
+    return AGENTS[agent_config.name](obs_dim, act_dim, **kwargs, device=device, seed=seed)

@@ -55,9 +55,9 @@ class ActorCritic:
     def __init__(self, make_actor: Callable[[], nn.Module], make_critic: Callable[[], Critic], *,
                  obs_dim: int, actor_lr: float, critic_lr: float, gamma: float, tau: float,
                  device: str, seed: int, bf16: bool = False, normalize_obs: bool = False,
-                 n_step: int = 1, warmup_actions: str = "policy", weight_decay: float = 0.0):
+                 warmup_actions: str = "policy", weight_decay: float = 0.0):
         self.device = torch.device(device)
-        self.bf16, self.n_step = bf16, n_step
+        self.bf16 = bf16
         self.warmup_actions = warmup_actions
         self.gamma, self.tau = gamma, tau
         self._make_actor, self._make_critic = make_actor, make_critic
