@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from typing import Any
+
 import ml_collections
 
 from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, readers
@@ -245,8 +248,6 @@ def validate(config: ml_collections.ConfigDict) -> None:
 
 def read_saved(path: str) -> dict:
     """A run's config.json, or a ConfigError that names the file and how to go on."""
-    import json
-
     try:
         with open(path) as f:
             saved = json.load(f)
@@ -274,7 +275,6 @@ def upgrade_saved(saved: dict) -> dict:
 def complete_saved(saved: dict) -> dict:
     """A saved config.json as today's gac_dmc reads it: upgraded, and fields added since it was
     written at their defaults (which is what the run used)."""
-    import json
 
     def merge(defaults: dict, values: dict) -> dict:
         return {**defaults, **{k: merge(defaults[k], v) if isinstance(v, dict)
@@ -282,3 +282,26 @@ def complete_saved(saved: dict) -> dict:
                                for k, v in values.items()}}
 
     return merge(json.loads(base_config(saved["task"]).to_json()), upgrade_saved(saved))
+
+
+def config_to_dict(config: ml_collections.ConfigDict) -> dict[str, Any]:
+    """The config as plain JSON values (tuples become lists), as stored in config.json."""
+    return json.loads(config.to_json())
+
+
+def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out = {}
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            out.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            out[prefix + key] = value
+    return out
+
+
+def config_differences(saved: dict[str, Any], current: dict[str, Any]) -> dict[str, list]:
+    """Fields whose value differs, as {field: [saved, current]}, ignoring runtime-only fields; a
+    field added to gac_dmc after the run started counts at its default (what the run used)."""
+    a, b = _flatten(complete_saved(saved)), _flatten(current)
+    return {k: [a.get(k), b.get(k)] for k in sorted(set(a) | set(b))
+            if k not in RUNTIME_FIELDS and a.get(k) != b.get(k)}

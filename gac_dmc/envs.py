@@ -7,23 +7,29 @@ from typing import Any
 
 import numpy as np
 
+import dm_env
+import mujoco
+from dm_env import specs
+
 from gac_dmc.gl import select_mujoco_gl
 from gac_dmc.rng import mt19937_from_tree, mt19937_to_tree
-
-select_mujoco_gl()
-
-import dm_env  # noqa: E402
-import mujoco  # noqa: E402
-from dm_control import suite  # noqa: E402
-from dm_env import specs  # noqa: E402
 
 # Everything mj_step reads: time, qpos, qvel, act, the solver's warm start, controls, mocap, userdata.
 _INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
+def _suite():
+    """dm_control's suite, imported on first use: it fixes its GL backend from MUJOCO_GL when
+    imported, so the backend is chosen just before."""
+    select_mujoco_gl()
+    from dm_control import suite
+
+    return suite
+
+
 def suite_tasks() -> list[str]:
     """All dm_control suite tasks as "domain-task" names."""
-    return [f"{domain}-{task}" for domain, task in suite.ALL_TASKS]
+    return [f"{domain}-{task}" for domain, task in _suite().ALL_TASKS]
 
 
 class Wrapper(dm_env.Environment):
@@ -209,6 +215,7 @@ class FlattenObservation(Wrapper):
 def make_env(task: str, seed: int, action_repeat: int = 2) -> Wrapper:
     """A suite task named "domain-task", seeded through task_kwargs={"random": seed}."""
     domain, _, name = task.partition("-")
+    suite = _suite()
     if (domain, name) not in suite.ALL_TASKS:
         raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(suite_tasks())}")
     env = suite.load(domain, name, task_kwargs={"random": seed})

@@ -20,11 +20,10 @@ from absl import app, flags, logging
 from ml_collections import ConfigDict, config_flags
 
 from gac_dmc.cli import one_line_flags_parser
-from gac_dmc.config import RUNTIME_FIELDS, ConfigError, complete_saved, read_saved, validate
+from gac_dmc.config import ConfigError, config_to_dict, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.progress import RemainingTime
-from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, acquire_lock, open_append,
-                             write_json_atomic)
+from gac_dmc.workdir import LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, write_json_atomic
 
 
 
@@ -50,29 +49,6 @@ _ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
 
 def default_workdir(config: ConfigDict) -> str:
     return os.path.join("runs", config.task, config.agent.name, f"seed{config.seed}")
-
-
-def config_to_dict(config: ConfigDict) -> dict[str, Any]:
-    """The config as plain JSON values (tuples become lists), as stored in config.json."""
-    return json.loads(config.to_json())
-
-
-def _flatten(tree: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out = {}
-    for key, value in tree.items():
-        if isinstance(value, dict):
-            out.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            out[prefix + key] = value
-    return out
-
-
-def config_differences(saved: dict[str, Any], current: dict[str, Any]) -> dict[str, list]:
-    """Fields whose value differs, as {field: [saved, current]}, ignoring runtime-only fields; a
-    field added to gac_dmc after the run started counts at its default (what the run used)."""
-    a, b = _flatten(complete_saved(saved)), _flatten(current)
-    return {k: [a.get(k), b.get(k)] for k in sorted(set(a) | set(b))
-            if k not in RUNTIME_FIELDS and a.get(k) != b.get(k)}
 
 
 class Diverged(RuntimeError):
@@ -297,31 +273,6 @@ class Trainer:
             self.full_store.close()
             self.policy_store.close()
             self.env.close()
-
-
-def prepare_workdir(config: ConfigDict, workdir: str, allow_config_change: bool):
-    """Creates the run folder, takes its lock and checks the config against config.json."""
-    paths = RunPaths(os.path.abspath(workdir))
-    try:
-        os.makedirs(paths.root, exist_ok=True)
-        lock = acquire_lock(paths.lock)
-    except OSError as e:
-        raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
-    current = config_to_dict(config)
-    if os.path.exists(paths.config):
-        saved = read_saved(paths.config)
-        changed = config_differences(saved, current)
-        if changed and not allow_config_change:
-            shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in
-                              ((k, *v) for k, v in changed.items()))
-            raise ConfigError(f"config differs from {paths.config} ({shown}); rerun with the "
-                              "original config, or pass --allow_config_change to resume anyway")
-        if changed:
-            with open_append(paths.config_changes) as f:
-                f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                                    "changed": changed}) + "\n")
-    write_json_atomic(paths.config, current)
-    return paths, lock
 
 
 def main(argv: list[str]) -> None:

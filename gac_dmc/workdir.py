@@ -144,3 +144,32 @@ def acquire_lock(path: str, holder: str = "trainer") -> IO:
     handle.write(str(os.getpid()))
     handle.flush()
     return handle
+
+
+def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tuple[RunPaths, IO]:
+    """Creates the run folder, takes its lock and checks the config against config.json."""
+    import datetime
+
+    from gac_dmc.config import ConfigError, config_differences, config_to_dict, read_saved
+
+    paths = RunPaths(os.path.abspath(workdir))
+    try:
+        os.makedirs(paths.root, exist_ok=True)
+        lock = acquire_lock(paths.lock)
+    except OSError as e:
+        raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
+    current = config_to_dict(config)
+    if os.path.exists(paths.config):
+        saved = read_saved(paths.config)
+        changed = config_differences(saved, current)
+        if changed and not allow_config_change:
+            shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in
+                              ((k, *v) for k, v in changed.items()))
+            raise ConfigError(f"config differs from {paths.config} ({shown}); rerun with the "
+                              "original config, or pass --allow_config_change to resume anyway")
+        if changed:
+            with open_append(paths.config_changes) as f:
+                f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                                    "changed": changed}) + "\n")
+    write_json_atomic(paths.config, current)
+    return paths, lock

@@ -86,7 +86,7 @@ def test_config_files_take_the_task_as_argument():
 
 
 def test_resume_check_tolerates_fields_added_later_at_their_default():
-    from gac_dmc.train import config_differences, config_to_dict
+    from gac_dmc.config import config_differences, config_to_dict
 
     current = config_to_dict(base_config())
     saved = config_to_dict(base_config())

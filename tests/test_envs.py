@@ -3,8 +3,11 @@ import pytest
 from absl.testing import absltest
 from dm_env import test_utils
 
-from gac_dmc.envs import (ActionRepeat, RescaleAction, SuiteSnapshot, make_env, suite,
-                          suite_tasks)
+from gac_dmc.envs import ActionRepeat, RescaleAction, SuiteSnapshot, make_env, suite_tasks
+from gac_dmc.gl import select_mujoco_gl
+
+select_mujoco_gl()  # before dm_control is imported, as the entry points do
+from dm_control import suite  # noqa: E402
 
 
 def test_flat_float32_observations_and_unit_actions():

@@ -178,7 +178,7 @@ def test_invalid_switch_values_are_rejected(field, value, message):
 
 
 def test_runs_saved_with_target_min_resume_as_target_pessimism():
-    from gac_dmc.train import config_differences, config_to_dict
+    from gac_dmc.config import config_differences, config_to_dict
 
     for target_min, pessimism in ((True, 1.0), (False, 0.0)):
         saved = config_to_dict(base_config())
@@ -249,7 +249,7 @@ def test_gac_plus_config_is_valid_and_switches_the_critic_recipe_on():
 
 def test_plots_pool_runs_saved_before_the_new_fields_with_todays_defaults(tmp_path):
     from gac_dmc.curves import run_labels
-    from gac_dmc.train import config_to_dict
+    from gac_dmc.config import config_to_dict
     from gac_dmc.workdir import write_json_atomic
 
     old = config_to_dict(base_config())
