@@ -113,7 +113,7 @@ def learner_updates_per_second(agent_name: str, obs_dim: int, act_dim: int, bf16
     rng = np.random.default_rng(0)
     for _ in range(20_000):
         replay.add(rng.normal(size=obs_dim), rng.uniform(-1, 1, act_dim), rng.uniform(), 1.0,
-                   rng.normal(size=obs_dim))
+                   rng.normal(size=obs_dim), False)
     for _ in range(30):
         agent.update(replay.sample(_BATCH.value, config.n_step))
     rates, floors = [], []

@@ -18,6 +18,7 @@ class ReplayBuffer:
                   "next_obs": (obs_dim,)}
         # np.empty reserves address space only; pages are touched as transitions arrive.
         self._data = {k: np.empty((capacity, *s), dtype=np.float32) for k, s in shapes.items()}
+        self._last = np.empty(capacity, dtype=bool)  # the transition ends its episode
         self._index = 0
         self._size = 0
         self._rng = np.random.Generator(np.random.PCG64(seed))
@@ -28,11 +29,14 @@ class ReplayBuffer:
     @property
     def nbytes(self) -> int:
         """Memory of the full buffer once filled."""
-        return sum(a.nbytes for a in self._data.values())
+        return sum(a.nbytes for a in self._data.values()) + self._last.nbytes
 
     def add(self, obs: np.ndarray, action: np.ndarray, reward: float, discount: float,
-            next_obs: np.ndarray) -> None:
+            next_obs: np.ndarray, last: bool) -> None:
+        """One transition; `last` marks the final one of its episode (terminal or time limit),
+        where n-step windows stop."""
         i = self._index
+        self._last[i] = last
         self._data["obs"][i] = obs
         self._data["action"][i] = action
         self._data["reward"][i] = reward
@@ -54,9 +58,7 @@ class ReplayBuffer:
             return batch
         window = (idx[:, None] + np.arange(n_step)) % self.capacity
         written_after = (self._index - 1 - idx) % self.capacity
-        # Within an episode each transition starts where the previous one ended.
-        follows = (self._data["obs"][window[:, 1:]]
-                   == self._data["next_obs"][window[:, :-1]]).all(-1)
+        follows = ~self._last[window[:, :-1]]
         continues = np.concatenate([np.ones((batch_size, 1), bool), follows], 1)
         continues = np.logical_and.accumulate(continues, 1)
         continues &= np.arange(n_step) <= written_after[:, None]
@@ -67,7 +69,7 @@ class ReplayBuffer:
     def state(self) -> dict[str, Any]:
         """The filled part, the insert position and the sampling RNG."""
         return {"data": {k: a[:self._size] for k, a in self._data.items()},
-                "index": self._index, "size": self._size,
+                "last": self._last[:self._size], "index": self._index, "size": self._size,
                 "rng": _json_safe(self._rng.bit_generator.state)}
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -80,6 +82,12 @@ class ReplayBuffer:
                 raise ValueError(f"replay field {k} has shape {saved.shape[1:]}, "
                                  f"expected {a.shape[1:]}")
             a[:size] = saved
+        if "last" in state:
+            self._last[:size] = np.asarray(state["last"], dtype=bool)
+        else:  # saved before episode ends were stored: a transition that the next one does not
+            # start from ends its episode (the next slot is the oldest once the ring has wrapped)
+            nxt = (np.arange(size) + 1) % max(size, 1)
+            self._last[:size] = (self._data["obs"][nxt] != self._data["next_obs"][:size]).any(-1)
         self._size, self._index = size, int(state["index"])
         self._rng.bit_generator.state = _from_json_safe(state["rng"])
 

@@ -208,7 +208,7 @@ class Trainer:
                                       loop["env_steps"] - c.warmup_steps)
         time_step = self.env.step(action)
         self.replay.add(loop["obs"], action, time_step.reward, time_step.discount,
-                        time_step.observation)
+                        time_step.observation, time_step.last())
         loop["obs"] = time_step.observation
         loop["env_steps"] += c.action_repeat
         loop["episode_return"] += float(time_step.reward)

@@ -116,16 +116,35 @@ def test_n_step_fold_sums_discounted_rewards_up_to_the_episode_end():
 
 def test_replay_n_step_windows_stop_at_episode_ends_and_at_the_newest_transition():
     replay = ReplayBuffer(8, 1, 1, seed=0)
-    # Two episodes: 0 -> 1 -> 2 -> 3, then a reset to 10 -> 11 -> 12.
-    for obs, nxt in [(0, 1), (1, 2), (2, 3), (10, 11), (11, 12)]:
-        replay.add(np.array([obs]), np.zeros(1), float(obs), 1.0, np.array([nxt]))
-    b = replay.sample(64, n_step=3)
-    for obs, reward, cont, nxt in zip(b["obs"][:, 0], b["reward"], b["continues"], b["next_obs"]):
-        expected = {0: [1, 1, 1], 1: [1, 1, 0], 2: [1, 0, 0], 10: [1, 1, 0], 11: [1, 0, 0]}[obs]
-        assert cont.tolist() == [bool(e) for e in expected], (obs, cont)
-        assert reward[0] == obs and nxt[0, 0] == obs + 1
-    assert b["reward"].shape == (64, 3) and b["next_obs"].shape == (64, 3, 1)
+    # Three episodes: 0 -> 1 -> 2 -> 3, then 3 -> 4 (its reset observation equals the last
+    # next_obs: only the stored episode end separates them), then 10 -> 11 -> 12.
+    episodes = [[(0, 1), (1, 2), (2, 3)], [(3, 4)], [(10, 11), (11, 12)]]
+    for episode in episodes:
+        for i, (obs, nxt) in enumerate(episode):
+            replay.add(np.array([obs]), np.zeros(1), float(obs), 1.0, np.array([nxt]),
+                       last=i == len(episode) - 1)
+    expected = {0: [1, 1, 1], 1: [1, 1, 0], 2: [1, 0, 0], 3: [1, 0, 0], 10: [1, 1, 0],
+                11: [1, 0, 0]}
+
+    def check(buffer):
+        b = buffer.sample(64, n_step=3)
+        for obs, reward, cont, nxt in zip(b["obs"][:, 0], b["reward"], b["continues"],
+                                          b["next_obs"]):
+            assert cont.tolist() == [bool(e) for e in expected[obs]], (obs, cont)
+            assert reward[0] == obs and nxt[0, 0] == obs + 1
+        assert b["reward"].shape == (64, 3) and b["next_obs"].shape == (64, 3, 1)
+
+    check(replay)
     assert set(replay.sample(8)) == {"obs", "action", "reward", "discount", "next_obs"}
+    restored = ReplayBuffer(8, 1, 1, seed=0)
+    restored.load_state(replay.state())
+    check(restored)
+    # A state saved before episode ends were stored: they are inferred from where the next
+    # transition starts, which cannot see the end between 2 -> 3 and 3 -> 4.
+    old = {k: v for k, v in replay.state().items() if k != "last"}
+    restored.load_state(old)
+    expected.update({2: [1, 1, 0], 1: [1, 1, 1]})
+    check(restored)
 
 
 def test_running_norm_matches_numpy_and_round_trips():

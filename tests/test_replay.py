@@ -5,7 +5,7 @@ from gac_dmc.replay import ReplayBuffer
 
 def fill(buffer, n, start=0):
     for i in range(start, start + n):
-        buffer.add(np.full(3, i), np.full(2, -i), float(i), 1.0, np.full(3, i + 1))
+        buffer.add(np.full(3, i), np.full(2, -i), float(i), 1.0, np.full(3, i + 1), False)
 
 
 def test_ring_keeps_the_newest_transitions():
