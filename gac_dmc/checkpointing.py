@@ -12,9 +12,11 @@ import logging
 import os
 import sys
 import zlib
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
+
+from gac_dmc import kill_points
 
 # 2 added the checksum of meta's JSON; format 1 (arrays checksummed only) is still read.
 FORMAT_VERSION = 2
@@ -124,20 +126,36 @@ def join_tree(skeleton: Any, arrays: dict[str, np.ndarray]) -> Any:
     return skeleton
 
 
-def _handler_registry(ocp):
+def _handler_registry(ocp, saving: Callable[[], str]):
     """The `meta` and `arrays` handlers; `arrays` writes numpy arrays without copying them.
 
     orbax's default NumpyHandler deep-copies every array before writing (a guard for async
     saves against later mutation); our saves are synchronous, so that copy only doubles peak
-    memory (a full replay is most of a checkpoint).
+    memory (a full replay is most of a checkpoint). `saving()` names the step folder being
+    written, for the test hook's kill points.
     """
     types = ocp.type_handlers.create_type_handler_registry(
         (np.ndarray, ocp.type_handlers.NumpyHandler(deepcopy_host_arrays=False)))
+    arrays = ocp.PyTreeCheckpointHandler(type_handler_registry=types)
+    if kill_points.ARMED:
+        arrays.finalize = _between_kill_points(arrays.finalize, saving)
     registry = ocp.handlers.DefaultCheckpointHandlerRegistry()
     registry.add("meta", ocp.args.JsonSave, ocp.JsonCheckpointHandler())
-    registry.add("arrays", ocp.args.PyTreeSave,
-                 ocp.PyTreeCheckpointHandler(type_handler_registry=types))
+    registry.add("arrays", ocp.args.PyTreeSave, arrays)
     return registry
+
+
+def _between_kill_points(finalize: Callable[[Any], None], saving: Callable[[], str]):
+    """orbax finalizes `arrays` after every item is written into `<step>.orbax-checkpoint-tmp`
+    (`meta` already finalized) and before it renames that folder to `<step>`: the two moments a
+    kill inside a save can leave behind, as the points `after_arrays` and `before_commit`."""
+
+    def finalize_between(directory: Any) -> None:
+        kill_points.kill_at("save", saving(), "after_arrays")
+        finalize(directory)
+        kill_points.kill_at("save", saving(), "before_commit")
+
+    return finalize_between
 
 
 class CheckpointStore:
@@ -146,11 +164,13 @@ class CheckpointStore:
     def __init__(self, directory: str, max_to_keep: int | None = None, read_only: bool = False):
         ocp = _ocp()
         self.directory = os.path.abspath(directory)
+        self._saving = ""  # "<folder>/<step>" while a save runs: the name of its kill points
         options = ocp.CheckpointManagerOptions(
             max_to_keep=max_to_keep, enable_async_checkpointing=False, create=not read_only,
             read_only=read_only, cleanup_tmp_directories=not read_only)
+        registry = _handler_registry(ocp, lambda: self._saving)
         self._manager = ocp.CheckpointManager(self.directory, options=options,
-                                              handler_registry=_handler_registry(ocp))
+                                              handler_registry=registry)
 
     def save(self, step: int, tree: dict[str, Any], metadata: dict[str, Any]) -> None:
         """Writes `<step>` atomically: orbax writes a tmp folder and renames it when complete."""
@@ -160,6 +180,7 @@ class CheckpointStore:
                 "tree": skeleton}
         meta["crc32"] = _json_crc32(meta)
         items = {"meta": ocp.args.JsonSave(meta)}
+        self._saving = f"{os.path.basename(self.directory)}/{step}"
         if arrays:
             items["arrays"] = ocp.args.PyTreeSave(arrays)
         try:

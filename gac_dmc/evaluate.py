@@ -19,6 +19,7 @@ from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
+from gac_dmc.kill_points import kill_at
 from gac_dmc.metrics import RowsError
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.video import RenderError
@@ -53,9 +54,10 @@ class EvalError(RuntimeError):
     """The evaluator cannot start; the message says why and what to do."""
 
 
-def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0,
-                width: int = 0) -> tuple[float, int]:
-    """One deterministic episode; returns (return, env steps) and feeds frames to `video`."""
+def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, width: int = 0,
+                step: int = 0) -> tuple[float, int]:
+    """One deterministic episode of the checkpoint at `step`; returns (return, env steps) and
+    feeds frames to `video`."""
     from gac_dmc.video import render_frame
 
     time_step = env.reset()
@@ -69,6 +71,7 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0,
         steps += env.last_control_steps()
         if video is not None:
             video.add(render_frame(env.physics, height, width, camera_id))
+        kill_at("eval", step, steps)
     return total, steps
 
 
@@ -93,7 +96,7 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
             video = Mp4Writer(video_path, _FPS.value or 1.0 / env.control_timestep())
         try:
             ret, length = run_episode(env, agent, video, _CAMERA.value, _HEIGHT.value,
-                                      _WIDTH.value)
+                                      _WIDTH.value, step)
         except BaseException:
             if video is not None:
                 video.abort()

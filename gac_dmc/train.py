@@ -22,6 +22,7 @@ from ml_collections import ConfigDict, config_flags
 from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.config import RUNTIME_FIELDS, ConfigError, complete_saved, read_saved, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
+from gac_dmc.kill_points import kill_at
 from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, acquire_lock, open_append,
                              write_json_atomic)
@@ -278,6 +279,7 @@ class Trainer:
                     self.save_policy()
                 if step % c.checkpoint_interval == 0 or step == c.num_env_steps:
                     self.save_full()
+                kill_at("step", step)
             if self._stop_signal is not None:
                 if self.loop["env_steps"] not in self.full_store.steps():
                     self.save_full()

@@ -1,0 +1,19 @@
+"""Test hook: with `GAC_DMC_KILL_AT=<point>` the trainer or evaluator SIGKILLs itself at that point.
+
+Fault tests then kill at the same moment on a busy machine as on an idle one. The points are listed
+in WORKSPACE.md. Unset (every real run), `ARMED` is False and a kill point is one comparison.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+
+_POINT = os.environ.get("GAC_DMC_KILL_AT") or None
+ARMED = _POINT is not None
+
+
+def kill_at(*parts: object) -> None:
+    """Dies as `kill -9` would, with no cleanup, when `parts` joined by ':' name the armed point."""
+    if ARMED and ":".join(map(str, parts)) == _POINT:
+        os.kill(os.getpid(), signal.SIGKILL)
