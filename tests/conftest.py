@@ -1,11 +1,15 @@
-"""Shared helpers: tiny real training runs in subprocesses, exactly as a user starts them."""
+"""Shared helpers: tiny agents and batches for the unit tests, and tiny real training runs in
+subprocesses, exactly as a user starts them."""
 
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+from typing import Any
 
+import numpy as np
 import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -15,6 +19,44 @@ TINY = ("--config.agent.hidden_dims=32,32", "--config.batch_size=32",
         "--config.warmup_steps=400", "--config.num_env_steps=1200",
         "--config.eval_interval=400", "--config.checkpoint_interval=400",
         "--config.num_threads=1", "--config.agent.num_samples=8")
+
+# A hang guard for subprocesses, not a deadline: a tiny run takes well under a minute even on a
+# busy machine.
+HANG_GUARD_S = 900
+
+# The agents' unit tests: a 5-dimensional observation, 3 action dimensions, 16-unit networks.
+OBS, ACT = 5, 3
+
+
+def batch(rng: np.random.Generator, n: int = 16) -> dict[str, np.ndarray]:
+    """A replay batch of random transitions, shaped as ReplayBuffer.sample returns it."""
+    return {"obs": rng.normal(size=(n, OBS)).astype(np.float32),
+            "action": rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
+            "reward": rng.uniform(0, 1, n).astype(np.float32),
+            "discount": np.ones(n, np.float32),
+            "next_obs": rng.normal(size=(n, OBS)).astype(np.float32)}
+
+
+def tiny(cls: type, **kw: Any):
+    """An agent of class `cls` small enough that its math runs in milliseconds."""
+    return cls(OBS, ACT, hidden_dims=(16, 16), seed=0, **kw)
+
+
+def assert_same(a: Any, b: Any) -> None:
+    """Bitwise equality of two saved trees: same keys, dtypes, shapes, values and JSON types."""
+    if isinstance(a, dict):
+        assert set(a) == set(b)
+        for k in a:
+            assert_same(a[k], b[k])
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b):
+            assert_same(x, y)
+    elif isinstance(a, (np.ndarray, np.generic)):
+        assert isinstance(b, np.ndarray) and b.dtype == a.dtype and b.shape == np.shape(a)
+        np.testing.assert_array_equal(a, b)
+    else:
+        assert a == b and type(a) is type(b)
 
 
 def config_file(name: str):
@@ -38,23 +80,47 @@ def evaluate_command(*flags: str) -> list[str]:
             "--poll_seconds=0.2", *flags]
 
 
+def _finished(proc: subprocess.CompletedProcess, program: str, check: bool,
+              kill_at: str | None) -> subprocess.CompletedProcess:
+    if kill_at is not None:
+        assert proc.returncode == -signal.SIGKILL, \
+            f"{program} was not killed at {kill_at} ({proc.returncode}):\n{proc.stderr[-3000:]}"
+    elif check and proc.returncode != 0:
+        raise AssertionError(f"{program} failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    return proc
+
+
+def _environment(env: dict[str, str] | None, kill_at: str | None) -> dict[str, str]:
+    """The test's environment, with `env` and the kill point (WORKSPACE.md's test hook) added."""
+    return {**os.environ, **(env or {}), **({"GAC_DMC_KILL_AT": kill_at} if kill_at else {})}
+
+
 def run_evaluate(*flags: str, check: bool = True, env: dict | None = None,
-                 timeout: float = 300) -> subprocess.CompletedProcess:
+                 kill_at: str | None = None,
+                 timeout: float = HANG_GUARD_S) -> subprocess.CompletedProcess:
+    """Runs the evaluator to its end, or with `kill_at` until it SIGKILLs itself there."""
     proc = subprocess.run(evaluate_command(*flags), capture_output=True, text=True, cwd=REPO,
-                          timeout=timeout, env={**os.environ, **(env or {})})
-    if check and proc.returncode != 0:
-        raise AssertionError(f"evaluator failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return proc
+                          timeout=timeout, env=_environment(env, kill_at))
+    return _finished(proc, "evaluator", check, kill_at)
 
 
-def run_train(workdir: str, *overrides: str, check: bool = True,
-              timeout: float = 300) -> subprocess.CompletedProcess:
-    """Runs the trainer to completion and returns its exit status and output."""
+def run_train(workdir: str, *overrides: str, check: bool = True, kill_at: str | None = None,
+              timeout: float = HANG_GUARD_S) -> subprocess.CompletedProcess:
+    """Runs the trainer to its end, or with `kill_at` until it SIGKILLs itself there; returns its
+    exit status and output."""
     proc = subprocess.run(train_command(workdir, *overrides), capture_output=True, text=True,
-                          timeout=timeout, cwd=REPO)
-    if check and proc.returncode != 0:
-        raise AssertionError(f"trainer failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
-    return proc
+                          timeout=timeout, cwd=REPO, env=_environment(None, kill_at))
+    return _finished(proc, "trainer", check, kill_at)
+
+
+def read_until(proc: subprocess.Popen, text: str) -> str:
+    """Blocks until a line of `proc`'s text stdout contains `text`; returns the output so far."""
+    seen = []
+    for line in proc.stdout:
+        seen.append(line)
+        if text in line:
+            return "".join(seen)
+    raise AssertionError(f"exited ({proc.wait()}) before printing {text!r}:\n{''.join(seen)}")
 
 
 @pytest.fixture(scope="session")

@@ -4,25 +4,11 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import ACT, OBS, batch, tiny
 from gac_dmc.agents import GAC, SAC, make_agent
 from gac_dmc.agents.gac import beta_t, greedy_exploration
 from gac_dmc.config import base_config
 from gac_dmc.networks import Critic
-
-OBS, ACT = 5, 3
-
-
-def batch(rng, n=16):
-    return {"obs": rng.normal(size=(n, OBS)).astype(np.float32),
-            "action": rng.uniform(-1, 1, (n, ACT)).astype(np.float32),
-            "reward": rng.uniform(0, 1, n).astype(np.float32),
-            "discount": np.ones(n, np.float32),
-            "next_obs": rng.normal(size=(n, OBS)).astype(np.float32)}
-
-
-def tiny(cls, **kw):
-    return cls(OBS, ACT, hidden_dims=(16, 16), seed=0, **kw)
-
 
 @pytest.mark.parametrize("cls", [SAC, GAC])
 def test_update_changes_parameters_and_reports_finite_metrics(cls):

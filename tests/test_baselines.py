@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_evaluate, run_train
+from conftest import ACT, OBS, assert_same, batch, run_evaluate, run_train, tiny
 from gac_dmc.agents import AGENTS, GAC, OAC, RRS, TD3
 from gac_dmc.agents.gac import greedy_exploration
 from gac_dmc.agents.oac import optimistic_mean
@@ -15,8 +15,6 @@ from gac_dmc.checkpointing import CheckpointStore, split_tree
 from gac_dmc.metrics import read_rows
 from gac_dmc.networks import Critic
 from gac_dmc.workdir import RunPaths
-from test_agents import ACT, OBS, batch, tiny
-from test_checkpointing import assert_same
 
 
 def tensors(b):

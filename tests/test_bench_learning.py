@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import HANG_GUARD_S, REPO
 
 sys.path.insert(0, os.path.join(REPO, "bench"))
 import learning_table as learning  # noqa: E402  (flag-free: bench/learning.py defines --config)
@@ -52,12 +52,12 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
               "--tasks=walker-run", f"--results={tmp_path / 'learning.csv'}",
               "--override=--config.agent.critic_width=64"]
     dry = subprocess.run([sys.executable, script, *common, "--dry_run"], capture_output=True,
-                         text=True, cwd=REPO, timeout=120)
+                         text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert dry.returncode == 0, dry.stderr
     assert f"--config={os.path.join(REPO, 'configs', 'gac_plus.py')}" in dry.stdout
     assert "--config.num_env_steps=100000" in dry.stdout and not os.listdir(tmp_path)
     table = subprocess.run([sys.executable, script, *common, "--table_only"],
-                           capture_output=True, text=True, cwd=REPO, timeout=120)
+                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert ("| task | gac (ours, gac_plus agent.critic_width=64) | "
             "sac (ours, gac_plus agent.critic_width=64) |") in table.stdout, table.stderr
 
@@ -149,13 +149,14 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
     command = [sys.executable, script, "--table_only", "--tasks=walker-run", "--agents=gac",
                "--seeds=0-1", f"--root={root}", f"--results={csv_path}", "--commit=abc"]
     for _ in range(2):
-        proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO, timeout=120)
+        proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO,
+                              timeout=HANG_GUARD_S)
         assert proc.returncode == 0, proc.stderr
         assert "**650.0** ± 50.0 (2: 600, 700)" in proc.stdout
         assert len(open(csv_path).read().splitlines()) == 1 + 4
     (tmp_path / "bad.csv").write_text("task,agent\nwalker-run,gac\n")
     proc = subprocess.run([*command[:-2], f"--results={tmp_path / 'bad.csv'}"],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "is not a results CSV" in proc.stderr.strip().splitlines()[-1]
 
@@ -174,17 +175,17 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
     out = str(tmp_path / "curves.png")
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", csv_path, "--variant=base",
                            f"--anchors={anchors}", f"--output={out}"], capture_output=True,
-                          text=True, cwd=REPO, timeout=120)
+                          text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"wrote {out} (6 runs)"
     assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.compare", csv_path],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     table = (tmp_path / "learning_compare" / "comparison.md").read_text().splitlines()
     assert table[2].startswith("| walker-run | gac (base) | 3 | 100000 | 301.0 [300.0, 302.0] |")
     assert len(table) == 2 + 4  # gac and sac, each in two variants
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", csv_path, "--variant=none",
                            f"--output={out}"], capture_output=True, text=True, cwd=REPO,
-                          timeout=120)
+                          timeout=HANG_GUARD_S)
     assert proc.returncode != 0 and "nothing to plot" in proc.stderr.strip().splitlines()[-1]

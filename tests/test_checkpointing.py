@@ -3,6 +3,7 @@ import os
 import numpy as np
 import pytest
 
+from conftest import assert_same
 from gac_dmc.checkpointing import CheckpointError, CheckpointStore, restore_path
 
 
@@ -12,22 +13,6 @@ def tree():
             "empty_opt": {}, "empty_replay": np.zeros((0, 4), np.float32),
             "rng": np.arange(5, dtype=np.uint8), "count": 3, "name": "x", "none": None,
             "big": str(2 ** 100), "mixed": [1, np.int64(2), {"a": 0.5}]}
-
-
-def assert_same(a, b):
-    if isinstance(a, dict):
-        assert set(a) == set(b)
-        for k in a:
-            assert_same(a[k], b[k])
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b)
-        for x, y in zip(a, b):
-            assert_same(x, y)
-    elif isinstance(a, (np.ndarray, np.generic)):
-        assert isinstance(b, np.ndarray) and b.dtype == a.dtype and b.shape == np.shape(a)
-        np.testing.assert_array_equal(a, b)
-    else:
-        assert a == b and type(a) is type(b)
 
 
 def test_round_trip_keeps_values_dtypes_and_structure(tmp_path):

@@ -3,7 +3,7 @@ import subprocess
 
 import pytest
 
-from conftest import REPO, config_file, train_command
+from conftest import HANG_GUARD_S, REPO, config_file, train_command
 from gac_dmc.config import ConfigError, base_config, validate
 
 
@@ -55,7 +55,7 @@ def test_invalid_values_are_rejected(field, value, message):
 def test_cli_rejects_bad_values_with_one_line_and_writes_nothing(tmp_path, override, message):
     workdir = tmp_path / "run"
     proc = subprocess.run(train_command(str(workdir), override), capture_output=True, text=True,
-                          cwd=REPO, timeout=120)
+                          cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"gac_dmc.train: error: {message}"), lines
@@ -68,7 +68,7 @@ def test_a_fractional_width_is_refused_before_anything_is_written(tmp_path):
     workdir = tmp_path / "run"
     command = [a for a in train_command(str(workdir)) if "hidden_dims" not in a]
     proc = subprocess.run([*command, "--config.agent.hidden_dims=(32.5,32)"],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "gac_dmc.train: error: config.agent.hidden_dims must be a tuple of whole numbers, got "

@@ -3,7 +3,6 @@
 import json
 import os
 import shutil
-import signal
 import subprocess
 import sys
 import time
@@ -11,7 +10,7 @@ import time
 import imageio.v2 as imageio
 import pytest
 
-from conftest import REPO, evaluate_command, run_evaluate, train_command
+from conftest import HANG_GUARD_S, REPO, evaluate_command, run_evaluate, train_command
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
 
@@ -41,14 +40,8 @@ def test_every_checkpoint_scored_once_across_a_kill_and_restart(run_copy):
     paths = RunPaths(run_copy)
     os.makedirs(os.path.join(paths.policy, "1600.orbax-checkpoint-tmp"))  # an unfinished save
     before = _trainer_files(run_copy)
-    proc = subprocess.Popen(evaluate_command(f"--workdir={run_copy}", "--once"), cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.time() + 120
-    while len(read_rows(paths.eval_scores)) < 2:
-        assert proc.poll() is None and time.time() < deadline
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    run_evaluate(f"--workdir={run_copy}", "--once", kill_at="eval:800:500")  # mid-episode
+    assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400]
     run_evaluate(f"--workdir={run_copy}", "--once")
     rows = read_rows(paths.eval_scores)
     assert [r["step"] for r in rows] == [0, 400, 800, 1200]
@@ -96,8 +89,8 @@ def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path):
     while not os.path.isdir(RunPaths(workdir).policy):
         assert trainer.poll() is None
         time.sleep(0.05)
-    evaluator = run_evaluate(f"--workdir={workdir}", timeout=300)
-    assert trainer.wait(timeout=300) == 0
+    evaluator = run_evaluate(f"--workdir={workdir}")
+    assert trainer.wait(timeout=HANG_GUARD_S) == 0
     assert evaluator.returncode == 0
     assert [r["step"] for r in read_rows(RunPaths(workdir).eval_scores)] == [0, 400, 800, 1200]
 
@@ -108,7 +101,7 @@ def test_follow_mode_refuses_a_folder_that_is_not_a_run(tmp_path):
         folder.mkdir()
         if folder.name == "foreign":
             (folder / "notes.txt").write_text("not a run\n")
-        proc = run_evaluate(f"--workdir={folder}", check=False, timeout=120)
+        proc = run_evaluate(f"--workdir={folder}", check=False)
         assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
             f"gac_dmc.evaluate: error: {folder} is not a gac_dmc run (no config.json): check "
             "--workdir, or pass --wait_for_run to wait for a trainer to start it"]
@@ -125,7 +118,7 @@ def test_wait_for_run_says_so_once_and_scores_the_run_once_it_starts(tiny_run, t
     staged = tmp_path / "staged"
     shutil.copytree(tiny_run, staged, ignore=shutil.ignore_patterns("eval"))
     os.rename(staged, workdir)  # the whole finished run appears at once
-    out, err = proc.communicate(timeout=300)
+    out, err = proc.communicate(timeout=HANG_GUARD_S)
     assert proc.returncode == 0, err
     assert "waiting" not in out
     assert [r["step"] for r in read_rows(RunPaths(str(workdir)).eval_scores)] == [0, 400, 800, 1200]
@@ -189,7 +182,7 @@ def test_plot_and_comparison_report_write_their_files(run_copy, tmp_path):
     run_evaluate(f"--workdir={run_copy}", "--once")
     out = str(tmp_path / "curves.png")
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", run_copy, f"--output={out}"],
-                          capture_output=True, text=True, cwd=REPO, timeout=120)
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     with open(out, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
@@ -198,7 +191,7 @@ def test_plot_and_comparison_report_write_their_files(run_copy, tmp_path):
     report_dir = tmp_path / "report"
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.compare", os.path.dirname(run_copy),
                            f"--output_dir={report_dir}"], capture_output=True, text=True,
-                          cwd=REPO, timeout=120)
+                          cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     table = (report_dir / "comparison.md").read_text().splitlines()
     assert table[0].startswith("| task | agent | runs | final step | final return IQM")
@@ -209,7 +202,7 @@ def test_plot_and_comparison_report_write_their_files(run_copy, tmp_path):
 def test_on_a_cpu_the_default_renders_only_the_final_checkpoint_of_a_short_run(run_copy):
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={run_copy}",
                            "--once", "--num_episodes=1", "--video_height=48", "--video_width=64"],
-                          capture_output=True, text=True, cwd=REPO, timeout=300,
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S,
                           env={**os.environ, "MUJOCO_GL": "osmesa"})
     assert proc.returncode == 0, proc.stderr
     rows = read_rows(os.path.join(run_copy, "eval", "scores.jsonl"))

@@ -8,17 +8,16 @@ import random
 import shutil
 import subprocess
 import sys
-import time
 
 import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from conftest import REPO, evaluate_command, run_evaluate, run_train, train_command
+from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
+                      train_command)
 from gac_dmc.checkpointing import CheckpointError, CheckpointStore, finalized_steps, restore_path
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths
-from test_checkpointing import assert_same
 
 
 def final_state(workdir, step=1200):
@@ -34,27 +33,23 @@ def leftovers(workdir):
 
 
 def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tmp_path):
-    """Saves every 200 env steps, so kills often land inside one; the rerun must clean up and
-    end bit-identical to the uninterrupted run."""
+    """Three kills at points drawn with a seeded RNG (WORKSPACE.md's kill points, saves every 200
+    env steps): at an env step, inside a full save, inside a policy save. Each rerun cleans up
+    the torn save, and the run ends bit-identical to the uninterrupted one."""
     frequent = ("--config.checkpoint_interval=200", "--config.eval_interval=200")
     reference = str(tmp_path / "reference")
     run_train(reference, *frequent)
     workdir = str(tmp_path / "killed")
-    paths = RunPaths(workdir)
     rng = random.Random(0)
-    for _ in range(2):
-        before = max(finalized_steps(paths.checkpoints), default=0)
-        proc = subprocess.Popen(train_command(workdir, *frequent), cwd=REPO,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-        deadline = time.time() + 240
-        while max(finalized_steps(paths.checkpoints), default=0) <= before:
-            assert proc.poll() is None, proc.stderr.read().decode()
-            assert time.time() < deadline
-            time.sleep(0.01)
-        time.sleep(rng.uniform(0.0, 0.4))
-        proc.kill()
-        proc.wait()
-    os.makedirs(os.path.join(paths.checkpoints, "5000.orbax-checkpoint-tmp"))  # a torn save
+    phases = ("after_arrays", "before_commit")
+    # Steps increase from kill to kill, so each point lies beyond the step the rerun resumes from.
+    points = [f"step:{rng.randrange(2, 400, 2)}",
+              f"save:checkpoints/{rng.choice((400, 600))}:{rng.choice(phases)}",
+              f"save:policy/{rng.choice((800, 1000))}:{rng.choice(phases)}"]
+    for point in points:
+        run_train(workdir, *frequent, kill_at=point)
+        if point.startswith("save:"):
+            assert leftovers(workdir), f"no torn save after the kill at {point}"
     run_train(workdir, *frequent)
     assert leftovers(workdir) == []
     expected_tree, expected_rows = final_state(reference)
@@ -122,7 +117,8 @@ def test_reads_abandoned_by_a_failed_restore_print_nothing(tmp_path):
     with open(data, "r+b") as f:
         f.truncate(os.path.getsize(data) // 2)
     proc = subprocess.run([sys.executable, "-c", ABANDONED_READS, str(tmp_path / "ck" / "1")],
-                          cwd=REPO, capture_output=True, text=True, check=True)
+                          cwd=REPO, capture_output=True, text=True, check=True,
+                          timeout=HANG_GUARD_S)
     warning, *rest = proc.stderr.strip().splitlines()
     assert warning.startswith(f"warning: cannot read {tmp_path / 'ck' / '1'}/arrays: ")
     assert len(rest) == 1 and rest[0].endswith("an unrelated asyncio error")
@@ -158,14 +154,9 @@ def small_disk(tmp_path):
 def test_disk_full_during_a_save_is_a_clear_error_and_keeps_the_previous(small_disk, tmp_path):
     workdir = str(small_disk / "run")
     paths = RunPaths(workdir)
-    proc = subprocess.Popen(train_command(workdir), cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    while 800 not in finalized_steps(paths.checkpoints):
-        assert proc.poll() is None
-        time.sleep(0.01)
-    proc.kill()
-    proc.wait()
+    run_train(workdir, kill_at="step:800")
     previous = max(finalized_steps(paths.checkpoints))
+    assert previous == 800
     free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
     with open(small_disk / "filler", "wb") as f:  # leave ~40 KB: logs fit, a checkpoint does not
         f.write(b"\0" * max(0, free - 40_000))
@@ -201,15 +192,9 @@ def test_evaluator_killed_mid_video_restarts_without_duplicates_or_torn_videos(t
     paths = RunPaths(workdir)
     flags = (f"--workdir={workdir}", "--once", "--video_every=2", "--video_height=48",
              "--video_width=64")
-    proc = subprocess.Popen(evaluate_command(*flags), cwd=REPO, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240
-    while not glob.glob(os.path.join(paths.eval_videos, "*.tmp.mp4")):  # mid-episode, mid-video
-        assert proc.poll() is None and time.time() < deadline
-        time.sleep(0.01)
-    time.sleep(0.3)
-    proc.kill()
-    proc.wait()
+    run_evaluate(*flags, kill_at="eval:800:500")  # mid-episode, 251 frames into 800's video
+    assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400]
+    assert sorted(os.listdir(paths.eval_videos)) == ["0.mp4", "800.tmp.mp4"]
     run_evaluate(*flags)
     rows = read_rows(paths.eval_scores)
     assert [r["step"] for r in rows] == [0, 400, 800, 1200]
@@ -278,7 +263,7 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
 def test_bad_trainer_input_is_one_line_and_writes_nothing(tmp_path, args, env, message):
     workdir = tmp_path / "run"
     proc = subprocess.run(train_command(str(workdir), *args), capture_output=True, text=True,
-                          cwd=REPO, timeout=120, env={**os.environ, **env})
+                          cwd=REPO, timeout=HANG_GUARD_S, env={**os.environ, **env})
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode != 0 and len(lines) == 1 and message in lines[0], lines
     assert not workdir.exists()
@@ -288,7 +273,7 @@ def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
     proc = subprocess.run(train_command(str(blocker / "run")), capture_output=True, text=True,
-                          cwd=REPO, timeout=120)
+                          cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0
     assert proc.stderr.strip() == f"gac_dmc.train: error: cannot write to workdir {blocker}/run: " \
                                   "Not a directory"

@@ -2,13 +2,12 @@
 observation normalisation, weight decay) do what they say, are off by default, and survive a resume."""
 
 import os
-import subprocess
 
 import numpy as np
 import pytest
 import torch
 
-from conftest import REPO, config_file, run_evaluate, run_train, train_command
+from conftest import ACT, OBS, assert_same, batch, config_file, run_evaluate, run_train, tiny
 from gac_dmc.agents import GAC, SAC, TD3
 from gac_dmc.agents.base import n_step_fold
 from gac_dmc.checkpointing import CheckpointStore
@@ -18,9 +17,6 @@ from gac_dmc.networks import Actor, Critic
 from gac_dmc.replay import ReplayBuffer
 from gac_dmc.running_norm import RunningNorm
 from gac_dmc.workdir import RunPaths
-from test_agents import ACT, OBS, batch, tiny
-from test_checkpointing import assert_same
-from test_train import _wait_for
 
 RESIDUAL = {"critic_blocks": 2, "critic_width": 24, "actor_blocks": 1, "actor_width": 20}
 
@@ -211,11 +207,8 @@ def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
     run_train(reference, *MODERN)
     workdir = str(tmp_path / "interrupted")
     paths = RunPaths(workdir)
-    proc = subprocess.Popen(train_command(workdir, *MODERN), cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    _wait_for(lambda: os.path.isdir(os.path.join(paths.checkpoints, "800")), proc)
-    proc.kill()
-    proc.wait()
+    run_train(workdir, *MODERN, kill_at="step:800")
+    assert CheckpointStore(paths.checkpoints, read_only=True).steps() == [400, 800]
     run_train(workdir, *MODERN)
 
     def final(run):

@@ -8,12 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import config_file
+from conftest import ACT, OBS, assert_same, batch, config_file, tiny
 from gac_dmc.agents import GAC, SAC, TD3
 from gac_dmc.config import ConfigError, base_config, validate
 from gac_dmc.networks import Actor, Critic, DeterministicActor
-from test_agents import ACT, OBS, batch, tiny
-from test_checkpointing import assert_same
 
 SIMBA = {"warmup_actions": "uniform", "init": "orthogonal", "log_std_squash": "tanh",
          "log_std_min": -10.0, "update_order": "actor_first", "temperature_loss": "alpha"}

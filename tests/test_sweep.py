@@ -6,7 +6,7 @@ import subprocess
 import sys
 import time
 
-from conftest import REPO, TINY
+from conftest import HANG_GUARD_S, REPO, TINY
 from gac_dmc.checkpointing import finalized_steps
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths
@@ -22,7 +22,7 @@ def sweep_command(root, *flags):
 def test_dry_run_prints_the_grid_and_writes_nothing(tmp_path):
     root = tmp_path / "sweep"
     proc = subprocess.run(sweep_command(root, "--seeds=0-2", "--dry_run"), cwd=REPO,
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("  train:    ") == 6 and proc.stdout.strip().endswith("6 runs")
     assert f"walker-walk gac seed 2: {root}/walker-walk/gac/seed2" in proc.stdout
@@ -38,7 +38,7 @@ def test_slurm_dry_run_shows_the_submission_submitit_would_make(tmp_path):
                       "--array_parallelism=3", "--slurm_setup=source .venv/bin/activate",
                       "--account=rl", "--qos=high", "--constraint=a100|h100",
                       "--sbatch=reservation=paper", "--sbatch=exclude=node7"),
-        cwd=REPO, capture_output=True, text=True, timeout=120)
+        cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     out = proc.stdout
     for line in ("#SBATCH --array=0-9%3", "#SBATCH --partition=gpu", "#SBATCH --time=600",
@@ -62,7 +62,7 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--executor=slurm", "--dry_run", "--sbatch=reservation"),
              "--sbatch='reservation' must be name=value")):
         proc = subprocess.run(sweep_command(tmp_path / "s", *flags), cwd=REPO,
-                              capture_output=True, text=True, timeout=120)
+                              capture_output=True, text=True, timeout=HANG_GUARD_S)
         lines = proc.stderr.strip().splitlines()
         assert proc.returncode != 0 and len(lines) == 1 and message in lines[0], lines
     assert not (tmp_path / "s").exists()
@@ -73,17 +73,17 @@ def test_local_sweep_survives_a_kill_then_finishes_and_a_rerun_does_nothing(tmp_
     runs = [RunPaths(str(root / "walker-walk" / agent / "seed0")) for agent in ("gac", "sac")]
     proc = subprocess.Popen(sweep_command(root), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True)
-    deadline = time.time() + 240
+    deadline = time.monotonic() + HANG_GUARD_S
     while not all(finalized_steps(r.checkpoints) for r in runs):
         assert proc.poll() is None, proc.stderr.read().decode()
-        assert time.time() < deadline
+        assert time.monotonic() < deadline
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)  # the sweep, its jobs, trainers and evaluators at once
     proc.wait()
     assert not any(os.path.exists(r.done) for r in runs)
 
     done = subprocess.run(sweep_command(root), cwd=REPO, capture_output=True, text=True,
-                          timeout=400)
+                          timeout=HANG_GUARD_S)
     assert done.returncode == 0, done.stderr
     assert "2 runs: 0 finished, 2 to run" in done.stdout
     for r in runs:
@@ -92,11 +92,11 @@ def test_local_sweep_survives_a_kill_then_finishes_and_a_rerun_does_nothing(tmp_
         assert [row["step"] for row in read_rows(r.train_metrics)] == [1000]
 
     again = subprocess.run(sweep_command(root), cwd=REPO, capture_output=True, text=True,
-                           timeout=120)
+                           timeout=HANG_GUARD_S)
     assert again.returncode == 0 and "2 runs: 2 finished, 0 to run" in again.stdout
 
     status = subprocess.run([sys.executable, "launch/status.py", f"--root={root}"], cwd=REPO,
-                            capture_output=True, text=True, timeout=120)
+                            capture_output=True, text=True, timeout=HANG_GUARD_S)
     lines = status.stdout.strip().splitlines()
     assert lines[1].startswith("walker-walk/gac/seed0") and " done " in lines[1]
     assert "1200" in lines[1] and "4/4" in lines[1]

@@ -5,15 +5,14 @@ import json
 import os
 import signal
 import subprocess
-import time
 
 import numpy as np
 
-from conftest import REPO, run_evaluate, run_train, train_command
+from conftest import (HANG_GUARD_S, REPO, assert_same, read_until, run_evaluate, run_train,
+                      train_command)
 from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
-from test_checkpointing import assert_same
 
 
 def test_a_short_run_writes_checkpoints_metrics_and_done(tiny_run):
@@ -86,14 +85,6 @@ def test_a_second_trainer_on_the_same_workdir_is_refused(tmp_path):
     assert f"another trainer (pid {os.getpid()}) is running" in proc.stderr
 
 
-def _wait_for(predicate, proc, timeout=240):
-    deadline = time.time() + timeout
-    while not predicate():
-        assert proc.poll() is None, f"trainer exited early: {proc.stderr.read()}"
-        assert time.time() < deadline, "timed out"
-        time.sleep(0.02)
-
-
 def _final_state(workdir):
     tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(2400)
     rows = [{k: v for k, v in r.items() if k not in TIMING_KEYS}
@@ -103,30 +94,27 @@ def _final_state(workdir):
 
 def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tmp_path):
     """Bitwise-identical parameters, optimizer, replay, RNGs and metric rows after two faults:
-    kill -9 right after the first full checkpoint, then SIGTERM mid-episode."""
+    kill -9 at env step 1100, after the episode row at 1000 that the full checkpoint at 800 does
+    not hold, then SIGTERM once the trainer has resumed, mid-episode."""
     steps = "--config.num_env_steps=2400"
     reference = str(tmp_path / "reference")
     run_train(reference, steps)
 
     workdir = str(tmp_path / "interrupted")
     paths = RunPaths(workdir)
-    proc = subprocess.Popen(train_command(workdir, steps), cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    _wait_for(lambda: os.path.isdir(os.path.join(paths.checkpoints, "800")), proc)
-    proc.kill()
-    proc.wait()
+    run_train(workdir, steps, kill_at="step:1100")
+    assert [r["step"] for r in read_rows(paths.train_metrics)] == [1000]
     assert not os.path.exists(paths.done)
 
     proc = subprocess.Popen(train_command(workdir, steps), cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    _wait_for(lambda: any(r["step"] >= 2000 for r in read_rows(paths.train_metrics)), proc)
+                            stderr=subprocess.STDOUT, text=True)
+    read_until(proc, "resumed from full checkpoint at env step 800")
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + signal.SIGTERM, err
-    assert "resumed from full checkpoint at env step" in out
+    out, _ = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 128 + signal.SIGTERM, out
     assert "stopped by signal 15" in out
     stopped_at = max(CheckpointStore(paths.checkpoints, read_only=True).steps())
-    assert 2000 <= stopped_at < 2400
+    assert 800 <= stopped_at < 2400
 
     run_train(workdir, steps)
     expected_tree, expected_rows = _final_state(reference)

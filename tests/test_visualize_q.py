@@ -5,7 +5,7 @@ import shutil
 import subprocess
 import sys
 
-from conftest import REPO
+from conftest import HANG_GUARD_S, REPO
 
 
 def test_visualize_q_writes_a_png_into_plots(tiny_run, tmp_path):
@@ -13,7 +13,7 @@ def test_visualize_q_writes_a_png_into_plots(tiny_run, tmp_path):
     shutil.copytree(tiny_run, workdir)
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.visualize_q", f"--workdir={workdir}",
                            "--step=800", "--rollout_steps=5", "--dims=1,3", "--resolution=21"],
-                          capture_output=True, text=True, cwd=REPO, timeout=300)
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr[-3000:]
     path = os.path.join(workdir, "plots", "q_800.png")
     assert proc.stdout.strip() == path
@@ -25,7 +25,7 @@ def test_visualize_q_writes_a_png_into_plots(tiny_run, tmp_path):
 def test_visualize_q_rejects_bad_dims_with_one_line(tiny_run):
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.visualize_q", f"--workdir={tiny_run}",
                            "--step=800", "--dims=0,6"], capture_output=True, text=True, cwd=REPO,
-                          timeout=300)
+                          timeout=HANG_GUARD_S)
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "gac_dmc.visualize_q: error: --dims must be two different action dims in [0, 6)"]
