@@ -328,6 +328,7 @@ def test_pi_e_weights_are_softmax_of_q_max_uniform_at_zero_argmax_when_large():
 
 
 # ---- the real trainer and evaluator --------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["td3", "oac", "rrs"])
 def test_baseline_trains_resumes_and_is_scored(tmp_path, name):
     workdir = str(tmp_path / name)

@@ -46,6 +46,7 @@ def test_table_puts_each_seed_beside_the_anchors(tmp_path):
     assert named.splitlines()[0] == "| task | sac (ours, other) |"
 
 
+@pytest.mark.slow
 def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     script = os.path.join(REPO, "bench", "learning.py")
     common = ["--config=configs/gac_plus.py", f"--root={tmp_path / 'runs'}",
@@ -140,6 +141,7 @@ def test_results_rows_round_trip_and_a_rerun_never_duplicates_them(tmp_path):
         "gac_plus a=2 b=1"
 
 
+@pytest.mark.slow
 def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
     script = os.path.join(REPO, "bench", "learning.py")
     root, csv_path = tmp_path / "runs", tmp_path / "learning.csv"
@@ -161,6 +163,7 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
     assert "is not a results CSV" in proc.stderr.strip().splitlines()[-1]
 
 
+@pytest.mark.slow
 def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
     from gac_dmc import results
 

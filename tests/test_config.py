@@ -48,6 +48,7 @@ def test_invalid_values_are_rejected(field, value, message):
     assert message in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("override, message", [
     ("--config.agent.sample_range=-1", "config.agent.sample_range must be >= 0"),
     ("--config.warmup_steps=5000", "config.warmup_steps must be in [0, num_env_steps=1200)"),
@@ -62,6 +63,7 @@ def test_cli_rejects_bad_values_with_one_line_and_writes_nothing(tmp_path, overr
     assert not workdir.exists()
 
 
+@pytest.mark.slow
 def test_a_fractional_width_is_refused_before_anything_is_written(tmp_path):
     """Caught by validation, not by a traceback in the networks after config.json and the lock
     exist (which would then refuse the corrected command as a config change)."""

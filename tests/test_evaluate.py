@@ -14,6 +14,9 @@ from conftest import HANG_GUARD_S, REPO, evaluate_command, run_evaluate, train_c
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
 
+# Every test here runs the evaluator (or the trainer) as a subprocess.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture
 def run_copy(tiny_run, tmp_path):

@@ -32,6 +32,7 @@ def leftovers(workdir):
     return glob.glob(os.path.join(workdir, "*", "*tmp*"))
 
 
+@pytest.mark.slow
 def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tmp_path):
     """Three kills at points drawn with a seeded RNG (WORKSPACE.md's kill points, saves every 200
     env steps): at an env step, inside a full save, inside a policy save. Each rerun cleans up
@@ -58,6 +59,7 @@ def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tmp_path):
     assert rows == expected_rows
 
 
+@pytest.mark.slow
 def test_corrupt_newest_full_checkpoint_falls_back_to_the_previous(tiny_run, tmp_path):
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
@@ -106,6 +108,7 @@ logging.getLogger("asyncio").error("an unrelated asyncio error")
 """
 
 
+@pytest.mark.slow
 def test_reads_abandoned_by_a_failed_restore_print_nothing(tmp_path):
     """Which sibling reads of a corrupt checkpoint fail before asyncio collects them varies from
     run to run; none of them may add to the one-line warning."""
@@ -151,6 +154,7 @@ def small_disk(tmp_path):
     subprocess.run(["umount", str(mount)])
 
 
+@pytest.mark.slow
 def test_disk_full_during_a_save_is_a_clear_error_and_keeps_the_previous(small_disk, tmp_path):
     workdir = str(small_disk / "run")
     paths = RunPaths(workdir)
@@ -172,6 +176,7 @@ def test_disk_full_during_a_save_is_a_clear_error_and_keeps_the_previous(small_d
     assert os.path.exists(paths.done) and leftovers(workdir) == []
 
 
+@pytest.mark.slow
 def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path):
     workdir = str(tmp_path / "run")
     proc = run_train(workdir, "--config.agent.critic_lr=1e12", "--config.agent.actor_lr=1e12",
@@ -186,6 +191,7 @@ def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_p
         assert all(np.isfinite(a).all() for net in tree.values() for a in net.values())
 
 
+@pytest.mark.slow
 def test_evaluator_killed_mid_video_restarts_without_duplicates_or_torn_videos(tiny_run, tmp_path):
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
@@ -209,6 +215,7 @@ class _Payload:
         return (os.system, (f"touch {os.environ['PWNED']}",))
 
 
+@pytest.mark.slow
 def test_a_pickle_planted_as_a_checkpoint_never_runs(tiny_run, tmp_path):
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
@@ -235,6 +242,7 @@ def test_the_package_has_no_pickle_or_torch_load():
             assert banned not in source, f"{banned} in {path}"
 
 
+@pytest.mark.slow
 def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tiny_run, tmp_path):
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
@@ -249,6 +257,7 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
     assert [r["step"] for r in read_rows(RunPaths(workdir).eval_scores)] == [0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, env, message", [
     (("--config.batch_size=abc",), {}, "invalid literal for int() with base 10: 'abc'"),
     (("--config.agent.nope=1",), {}, "unknown config field"),
@@ -269,6 +278,7 @@ def test_bad_trainer_input_is_one_line_and_writes_nothing(tmp_path, args, env, m
     assert not workdir.exists()
 
 
+@pytest.mark.slow
 def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
@@ -289,6 +299,7 @@ def _failed_score(step):
     return {"step": step, "status": "failed", "error": "planted", "evaluated_at": 0.0}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("bad", ["GARBAGE", '{"foo": 1}', "[1, 2]"])
 @pytest.mark.parametrize("program", ["train", "evaluate"])
 def test_a_bad_line_in_a_metrics_file_is_one_line_and_loses_no_row(tiny_run, tmp_path, program,
@@ -319,6 +330,7 @@ def test_a_bad_line_in_a_metrics_file_is_one_line_and_loses_no_row(tiny_run, tmp
     assert open(path).read() == content
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("content, problem", [
     ("{not json", "is not JSON (Expecting property name"),
     ("[1, 2]", "is not a JSON object holding the run's task and agent"),
@@ -344,6 +356,7 @@ def _plant_link(path, target):
     os.symlink(target, path)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name, refused", [
     ("trainer.lock", True), ("metrics/train.jsonl.tmp", False),
     ("eval/evaluator.lock", True), ("eval/scores.jsonl.tmp", False),
@@ -380,6 +393,7 @@ def _edit_meta(step_folder, edit):
     json.dump(meta, open(path, "w"))
 
 
+@pytest.mark.slow
 def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run, tmp_path):
     """The episode counter is a JSON scalar of the full checkpoint, not an array: the checksum of
     meta catches it, and the trainer quarantines the step as for a damaged array."""

@@ -200,6 +200,7 @@ MODERN = ("--config.agent.critic_blocks=1", "--config.agent.critic_width=32",
           "--config.agent.update_order=actor_first", "--config.agent.temperature_loss=alpha")
 
 
+@pytest.mark.slow
 def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
     """kill -9 after the checkpoint at 800 (a reset step) and resume: the run ends bitwise
     identical to the uninterrupted one, normaliser statistics included."""

@@ -6,10 +6,15 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from conftest import HANG_GUARD_S, REPO, TINY
 from gac_dmc.checkpointing import finalized_steps
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths
+
+# Every test here runs launch/sweep.py as a subprocess.
+pytestmark = pytest.mark.slow
 
 EVAL_FLAGS = "--eval_flags=--num_episodes=1 --video_every=0 --poll_seconds=0.3"
 

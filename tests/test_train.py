@@ -7,12 +7,16 @@ import signal
 import subprocess
 
 import numpy as np
+import pytest
 
 from conftest import (HANG_GUARD_S, REPO, assert_same, read_until, run_evaluate, run_train,
                       train_command)
 from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
+
+# Every test here runs the trainer as a subprocess, or reads the tiny run it wrote.
+pytestmark = pytest.mark.slow
 
 
 def test_a_short_run_writes_checkpoints_metrics_and_done(tiny_run):

@@ -5,7 +5,12 @@ import shutil
 import subprocess
 import sys
 
+import pytest
+
 from conftest import HANG_GUARD_S, REPO
+
+# Every test here runs gac_dmc.visualize_q on the tiny run as a subprocess.
+pytestmark = pytest.mark.slow
 
 
 def test_visualize_q_writes_a_png_into_plots(tiny_run, tmp_path):
