@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Sets everything up, then runs the whole test suite, two test processes at a time (a few minutes
-# on 2 CPU cores; most tests run real trainers and evaluators as subprocesses).
+# on 2 CPU cores; the slow tests run real trainers and evaluators as subprocesses). Extra arguments
+# go to pytest: `bash scripts/test.sh -m "not slow"` runs the fast tier only.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
