@@ -56,8 +56,8 @@ class EvalError(RuntimeError):
 
 def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, width: int = 0,
                 step: int = 0) -> tuple[float, int]:
-    """One deterministic episode of the checkpoint at `step`; returns (return, env steps) and
-    feeds frames to `video`."""
+    """One deterministic episode; returns (return, env steps) and feeds frames to `video`.
+    `step`, the checkpoint's, names the episode's kill points (WORKSPACE.md's test hook)."""
     from gac_dmc.video import render_frame
 
     time_step = env.reset()
