@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import run_evaluate, run_train
+from conftest import ACT, OBS, assert_same, batch, run_evaluate, run_train, tiny
 from gac_dmc.agents import AGENTS, GAC, OAC, RRS, TD3
 from gac_dmc.agents.gac import greedy_exploration
 from gac_dmc.agents.oac import optimistic_mean
@@ -15,8 +15,6 @@ from gac_dmc.checkpointing import CheckpointStore, split_tree
 from gac_dmc.metrics import read_rows
 from gac_dmc.networks import Critic
 from gac_dmc.workdir import RunPaths
-from test_agents import ACT, OBS, batch, tiny
-from test_checkpointing import assert_same
 
 
 def tensors(b):
@@ -330,6 +328,7 @@ def test_pi_e_weights_are_softmax_of_q_max_uniform_at_zero_argmax_when_large():
 
 
 # ---- the real trainer and evaluator --------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["td3", "oac", "rrs"])
 def test_baseline_trains_resumes_and_is_scored(tmp_path, name):
     workdir = str(tmp_path / name)
