@@ -24,6 +24,24 @@ def refuse_repeated_tuple_overrides(argv: list[str], flag_values: flags.FlagValu
                              f"with all its values: --{name}=32,32 or --{name}='(16,)'")
 
 
+def error_text(e: BaseException) -> str:
+    """An exception's message as one plain line. ml_collections wraps a KeyError, whose str() is
+    the repr of its message (escaped quotes, a literal \\n), in an AttributeError."""
+    while e.args and isinstance(e.args[0], BaseException):
+        e = e.args[0]
+    text = e.args[0] if isinstance(e, KeyError) and e.args and isinstance(e.args[0], str) \
+        else str(e)
+    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+
+
+def unknown_field_message(e: BaseException) -> str:
+    """One line naming the unknown field and ml_collections' suggestion, if it made one."""
+    field, _, suggestion = error_text(e).partition("; ")
+    hint = f" ({suggestion[0].lower()}{suggestion[1:]})" if suggestion else ""
+    return (f"unknown config field {field} in the --config.<field> overrides{hint}; see "
+            "gac_dmc/config.py for the fields")
+
+
 def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
     """An absl flags_parser that turns any flag or config-override error into one line."""
 
@@ -33,11 +51,9 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
             refuse_repeated_tuple_overrides(argv, flags.FLAGS)
             return rest
         except (AttributeError, KeyError) as e:  # ml_collections: --config.<field> names no field
-            sys.exit(f"{prog}: error: unknown config field {e} in the --config.<field> "
-                     "overrides; see gac_dmc/config.py for the fields")
+            sys.exit(f"{prog}: error: {unknown_field_message(e)}")
         except (flags.Error, ValueError, TypeError, OSError) as e:
-            message = " ".join(line.strip() for line in str(e).splitlines() if line.strip())
-            sys.exit(f"{prog}: error: {message}")
+            sys.exit(f"{prog}: error: {error_text(e)}")
 
     return parse
 

@@ -19,7 +19,7 @@ from typing import Any
 from absl import app, flags, logging
 from ml_collections import ConfigDict, config_flags
 
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import one_line_flags_parser, unknown_field_message
 from gac_dmc.config import ConfigError, config_to_dict, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
@@ -35,8 +35,7 @@ def _define_config_flag():
             "config", "configs/walker.py",
             "Config file, optionally with an argument: configs/humanoid.py:run.")
     except (AttributeError, KeyError) as e:
-        sys.exit(f"gac_dmc.train: error: unknown config field {e} in the --config.<field> "
-                 "overrides; see gac_dmc/config.py for the fields")
+        sys.exit(f"gac_dmc.train: error: {unknown_field_message(e)}")
     except (ValueError, TypeError) as e:
         sys.exit(f"gac_dmc.train: error: bad --config override: {e}")
 

@@ -18,7 +18,8 @@ import time
 
 from absl import app, flags, logging
 
-from gac_dmc.cli import one_line_flags_parser, parse_seeds, refuse_repeated_tuple_overrides
+from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds,
+                         refuse_repeated_tuple_overrides, unknown_field_message)
 from gac_dmc.config import ConfigError, validate
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
@@ -75,8 +76,10 @@ def load_config(config_file: str, overrides: list[str]):
     try:
         values(argv)
         refuse_repeated_tuple_overrides(argv, values)
-    except (flags.Error, AttributeError, KeyError, ValueError, TypeError, OSError) as e:
-        raise ConfigError(f"bad config or override: {' '.join(str(e).split())}") from None
+    except (AttributeError, KeyError) as e:
+        raise ConfigError(unknown_field_message(e)) from None
+    except (flags.Error, ValueError, TypeError, OSError) as e:
+        raise ConfigError(f"bad config or override: {error_text(e)}") from None
     return values.config
 
 

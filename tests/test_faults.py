@@ -260,7 +260,10 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
 @pytest.mark.slow
 @pytest.mark.parametrize("args, env, message", [
     (("--config.batch_size=abc",), {}, "invalid literal for int() with base 10: 'abc'"),
-    (("--config.agent.nope=1",), {}, "unknown config field"),
+    (("--config.agent.nope=1",), {}, "unknown config field 'nope' in the --config.<field> "
+                                     "overrides; see gac_dmc/config.py"),
+    (("--config.agent.num_sampels=8",), {}, "unknown config field 'num_sampels' in the "
+     "--config.<field> overrides (did you mean \"num_samples\" instead of \"num_sampels\"?)"),
     (("--config=configs/missing.py",), {}, "No such file or directory"),
     (("--config.agent.name=ppo",), {}, "unknown agent 'ppo'"),
     (("--config.agent.num_samples=-3",), {}, "config.agent.num_samples must be positive"),
