@@ -44,6 +44,9 @@ _ROOT = flags.DEFINE_string(
     "root", None, "Folder of the local run folders; default runs/bench/<variant>.")
 _RESULTS = flags.DEFINE_string("results", os.path.join(REPO, "bench", "results", "learning.csv"),
                                "Results CSV the evaluations are appended to and tables read.")
+_TRAINING = flags.DEFINE_string(
+    "training_results", os.path.join(REPO, "bench", "results", "learning_training.csv"),
+    "CSV of training diagnostics (alpha, Q, pi_E's entropy and rank, beta_t, ...) per evaluation.")
 _BENCHMARK = flags.DEFINE_string("benchmark", "learning", "The benchmark column of the rows.")
 _COMMIT = flags.DEFINE_string(
     "commit", None, "Commit column of new rows; default: this checkout's HEAD (-dirty when its code "
@@ -97,14 +100,17 @@ def commit() -> str:
 
 
 def record(head: str) -> int:
-    """Appends the evaluations of the grid's local run folders not yet in the results CSV."""
-    rows = []
+    """Appends the evaluations of the grid's local run folders, and their training diagnostics,
+    not yet in the results CSVs; returns how many evaluations were new."""
+    rows, training = [], []
     for task in _TASKS.value:
         for agent in _AGENTS.value:
             for seed in parse_seeds(_SEEDS.value):
                 workdir = os.path.join(root(), task, agent, f"seed{seed}")
                 if os.path.exists(os.path.join(workdir, "config.json")):
                     rows += results.run_rows(workdir, _BENCHMARK.value, variant(), head)
+                    training += results.train_rows(workdir, _BENCHMARK.value, variant(), head)
+    results.append(_TRAINING.value, training, results.TRAIN_COLUMNS)
     return results.append(_RESULTS.value, rows)
 
 

@@ -12,14 +12,24 @@ import os
 from typing import Any, Iterable
 
 from gac_dmc.config import read_saved
-from gac_dmc.metrics import read_rows, score_row_problem
+from gac_dmc.metrics import read_rows, score_row_problem, train_row_problem
 from gac_dmc.workdir import RunPaths
 
-COLUMNS = ("benchmark", "task", "agent", "variant", "seed", "env_steps", "eval_return",
-           "eval_return_std", "num_episodes", "commit")
 KEY = ("benchmark", "task", "agent", "variant", "seed", "env_steps")  # one row per evaluation
+COLUMNS = (*KEY, "eval_return", "eval_return_std", "num_episodes", "commit")
+# Training diagnostics over the episodes since the previous evaluation (means of their rows in
+# metrics/train.jsonl); empty where an agent does not log the metric (pi_E's are GAC's).
+TRAIN_METRICS = ("episode_return", "alpha", "entropy", "q_mean", "target_q_mean", "critic_loss",
+                 "beta_t", "pi_e_entropy", "pi_e_rank")
+TRAIN_COLUMNS = (*KEY, "episodes", *TRAIN_METRICS, "commit")
 _TYPES = {"seed": int, "env_steps": int, "eval_return": float, "eval_return_std": float,
-          "num_episodes": int}
+          "num_episodes": int, "episodes": int, **{m: float for m in TRAIN_METRICS}}
+
+
+def _parse(column: str, text: str) -> Any:
+    if column in TRAIN_METRICS and text == "":
+        return None
+    return _TYPES.get(column, str)(text)
 
 
 class ResultsError(ValueError):
@@ -33,20 +43,20 @@ def variant_name(config_file: str, overrides: Iterable[str]) -> str:
     return " ".join([stem, *sorted(o.removeprefix("--config.") for o in overrides)])
 
 
-def read(path: str) -> list[dict[str, Any]]:
-    """All rows of a results CSV, typed; a missing file has none."""
+def read(path: str, columns: tuple[str, ...] = COLUMNS) -> list[dict[str, Any]]:
+    """All rows of a results CSV (of `columns`), typed; a missing file has none."""
     if not os.path.exists(path):
         return []
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
-        missing = set(COLUMNS) - set(reader.fieldnames or ())
+        missing = set(columns) - set(reader.fieldnames or ())
         if missing:
             raise ResultsError(f"{path} is not a results CSV: it lacks the columns "
                                f"{', '.join(sorted(missing))}")
         rows = []
         for line, raw in enumerate(reader, start=2):
             try:
-                rows.append({k: _TYPES.get(k, str)(raw[k]) for k in COLUMNS})
+                rows.append({k: _parse(k, raw[k]) for k in columns})
             except (TypeError, ValueError):
                 raise ResultsError(f"{path}:{line} is not a valid row ({raw}); fix or delete "
                                    "that line") from None
@@ -65,31 +75,61 @@ def run_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[di
              "num_episodes": int(r["num_episodes"]), "commit": commit} for r in scores]
 
 
+def train_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[dict[str, Any]]:
+    """One row per scored evaluation of a run: the means of its training rows since the
+    previous one (the first: from the start), while training rows reach that step."""
+    paths = RunPaths(workdir)
+    config = read_saved(paths.config)
+    steps = sorted(r["step"] for r in read_rows(paths.eval_scores, score_row_problem)
+                   if r["status"] == "ok")
+    train = read_rows(paths.train_metrics, train_row_problem)
+    rows, previous = [], -1
+    for step in steps:
+        if not train or train[-1]["step"] < step:
+            break
+        window = [r for r in train if previous < r["step"] <= step]
+        previous = step
+        if not window:
+            continue
+        means = {}
+        for metric in TRAIN_METRICS:
+            values = [r[metric] for r in window if isinstance(r.get(metric), (int, float))]
+            means[metric] = sum(values) / len(values) if values else None
+        rows.append({"benchmark": benchmark, "task": config["task"],
+                     "agent": config["agent"]["name"], "variant": variant,
+                     "seed": int(config["seed"]), "env_steps": step, "episodes": len(window),
+                     **means, "commit": commit})
+    return rows
+
+
 def _key(row: dict[str, Any]) -> tuple:
     return tuple(row[k] for k in KEY)
 
 
-def append(path: str, new_rows: Iterable[dict[str, Any]]) -> int:
+def append(path: str, new_rows: Iterable[dict[str, Any]],
+           columns: tuple[str, ...] = COLUMNS) -> int:
     """Adds the rows not yet in `path` and returns how many; the file stays sorted by run and step
-    and is replaced atomically. A row already there with another return is refused."""
-    rows = {_key(r): r for r in read(path)}
+    and is replaced atomically. A row already there with other values is refused."""
+    rows = {_key(r): r for r in read(path, columns)}
     added = 0
     for row in new_rows:
         old = rows.get(_key(row))
         if old is None:
             rows[_key(row)] = row
             added += 1
-        elif old["eval_return"] != row["eval_return"]:
+            continue
+        changed = [c for c in columns if c not in (*KEY, "commit") and old[c] != row[c]]
+        if changed:
             raise ResultsError(
                 f"{path} already has {row['task']} {row['agent']} seed {row['seed']} of variant "
-                f"{row['variant']!r} at {row['env_steps']} env steps with return "
-                f"{old['eval_return']!r}, not {row['eval_return']!r}: a rerun of the same run "
-                "must reproduce it; give a new run its own variant name")
+                f"{row['variant']!r} at {row['env_steps']} env steps with {changed[0]} "
+                f"{old[changed[0]]!r}, not {row[changed[0]]!r}: a rerun of the same run must "
+                "reproduce it; give a new run its own variant name")
     if added:
         tmp = path + ".tmp"
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         with open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=COLUMNS, lineterminator="\n")
+            writer = csv.DictWriter(f, fieldnames=columns, lineterminator="\n")
             writer.writeheader()
             writer.writerows(rows[key] for key in sorted(rows))  # str(float) round-trips
             f.flush()

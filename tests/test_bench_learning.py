@@ -192,3 +192,25 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
                            f"--output={out}"], capture_output=True, text=True, cwd=REPO,
                           timeout=HANG_GUARD_S)
     assert proc.returncode != 0 and "nothing to plot" in proc.stderr.strip().splitlines()[-1]
+
+
+def test_training_diagnostics_are_means_since_the_previous_evaluation(tmp_path):
+    from gac_dmc import results
+
+    run = tmp_path / "run"
+    _fake_run(run, "walker-run", "gac", 0, [(0, 1.0), (2000, 2.0), (4000, 3.0)])
+    os.makedirs(run / "metrics")
+    with open(run / "metrics" / "train.jsonl", "w") as f:
+        for step, beta in ((1000, None), (2000, 1.0), (3000, 2.0), (4000, 4.0), (5000, 5.0)):
+            row = {"step": step, "episode_return": step / 10, "alpha": 0.5}
+            if beta is not None:
+                row["beta_t"] = beta
+            f.write(json.dumps(row) + "\n")
+    rows = results.train_rows(str(run), "learning", "base", "abc")
+    assert [(r["env_steps"], r["episodes"], r["episode_return"], r["beta_t"]) for r in rows] == [
+        (2000, 2, 150.0, 1.0), (4000, 2, 350.0, 3.0)]
+    assert rows[0]["pi_e_rank"] is None and rows[0]["alpha"] == 0.5
+    path = str(tmp_path / "training.csv")
+    assert results.append(path, rows, results.TRAIN_COLUMNS) == 2
+    assert results.read(path, results.TRAIN_COLUMNS) == rows
+    assert results.append(path, rows, results.TRAIN_COLUMNS) == 0
