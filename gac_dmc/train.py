@@ -28,23 +28,20 @@ from gac_dmc.workdir import LinkInRunFolder, LockHeld, RunPaths, prepare_workdir
 
 
 
-def _define_config_flag():
-    # ml_collections applies --config.<field> overrides while defining the flag.
+def define_flags() -> None:
+    """The trainer's flags, defined when it runs: ml_collections applies the --config.<field>
+    overrides while defining --config, so a bad one ends the program here, never on import."""
     try:
-        return config_flags.DEFINE_config_file(
+        config_flags.DEFINE_config_file(
             "config", "configs/walker.py",
             "Config file, optionally with an argument: configs/humanoid.py:run.")
     except (AttributeError, KeyError) as e:
         sys.exit(f"gac_dmc.train: error: {unknown_field_message(e)}")
     except (ValueError, TypeError) as e:
         sys.exit(f"gac_dmc.train: error: bad --config override: {e}")
-
-
-_CONFIG = _define_config_flag()
-_WORKDIR = flags.DEFINE_string(
-    "workdir", None, "Run folder; default runs/<task>/<agent>/seed<seed>.")
-_ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
-    "allow_config_change", False, "Resume even if the config differs from the run's config.json.")
+    flags.DEFINE_string("workdir", None, "Run folder; default runs/<task>/<agent>/seed<seed>.")
+    flags.DEFINE_bool("allow_config_change", False,
+                      "Resume even if the config differs from the run's config.json.")
 
 
 def default_workdir(config: ConfigDict) -> str:
@@ -285,14 +282,14 @@ def main(argv: list[str]) -> None:
     except GLConfigError as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     try:
-        config = _CONFIG.value
+        config = flags.FLAGS.config
         config.task  # a config file that failed to load raises here
     except (OSError, AttributeError) as e:
         sys.exit("gac_dmc.train: error: " + " ".join(str(e).split()))
     try:
         validate(config)
-        paths, _lock = prepare_workdir(config, _WORKDIR.value or default_workdir(config),
-                                       _ALLOW_CONFIG_CHANGE.value)
+        paths, _lock = prepare_workdir(config, flags.FLAGS.workdir or default_workdir(config),
+                                       flags.FLAGS.allow_config_change)
     except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     if os.path.exists(paths.done):
@@ -311,4 +308,5 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    define_flags()
     app.run(main, flags_parser=one_line_flags_parser("gac_dmc.train"))
