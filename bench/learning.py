@@ -58,8 +58,31 @@ _ANCHORS = flags.DEFINE_string(
 _POLL_SECONDS = 60.0
 
 
+def overrides() -> list[str]:
+    """--override's values, with the precision made explicit where the config leaves it to the
+    hardware (agent.bf16 None): bf16 where this machine runs it natively, else fp32."""
+    import importlib.util
+
+    from gac_dmc.device import native_bf16, resolve_device
+
+    if any(o.startswith("--config.agent.bf16=") for o in _EXTRA.value):
+        return list(_EXTRA.value)
+    path, _, arg = _CONFIG.value.partition(":")
+    spec = importlib.util.spec_from_file_location("bench_config", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    config = module.get_config(arg) if arg else module.get_config()
+    if config.agent.bf16 is not None:
+        return list(_EXTRA.value)
+    bf16 = native_bf16(resolve_device(config.device))
+    return [*_EXTRA.value, f"--config.agent.bf16={str(bf16).lower()}"]
+
+
 def variant() -> str:
-    return _VARIANT.value or results.variant_name(_CONFIG.value, _EXTRA.value)
+    """The runs' name in the CSV: it says agent.bf16=true when they train in bf16 and nothing
+    when in fp32, as every variant did before precision followed the hardware."""
+    named = [o for o in overrides() if o.lower() != "--config.agent.bf16=false"]
+    return _VARIANT.value or results.variant_name(_CONFIG.value, named)
 
 
 def root() -> str:
@@ -77,7 +100,7 @@ def sweep_command() -> list[str]:
             f"--max_parallel={_MAX_PARALLEL.value}", "--threads_per_run=1",
             "--eval_flags=--num_episodes=10 --video_every=0",
             f"--config.num_env_steps={steps}", f"--config.eval_interval={interval}",
-            f"--config.checkpoint_interval={interval}", *_EXTRA.value]
+            f"--config.checkpoint_interval={interval}", *overrides()]
 
 
 def commit() -> str:

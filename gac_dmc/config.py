@@ -96,9 +96,10 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     a.log_std_squash = "clip"
     a.update_order = "rlkit"
     a.temperature_loss = "log_alpha"
-    # Update forward passes under bf16 autocast (for CPUs with AVX512-BF16 or AMX, and GPUs); Q
-    # heads, policy samples and losses stay fp32. Off: the paper ran fp32.
-    a.bf16 = False
+    # Update forward passes under bf16 autocast; Q heads, policy samples and losses stay fp32.
+    # None: on where the device runs bf16 natively (gac_dmc.device.native_bf16: a CPU with AMX
+    # or AVX512-BF16, a CUDA GPU with bf16), fp32 elsewhere; config.json records what was used.
+    a.bf16 = ml_collections.FieldReference(None, field_type=bool)
     # GAC's greedy exploration policy pi_E (the paper's s_n, s_r and beta; beta_t = beta * (epoch + 1)).
     a.num_samples = 32
     a.sample_range = 7.0
@@ -269,6 +270,7 @@ def upgrade_saved(saved: dict) -> dict:
     if "target_min" in agent:  # became target_pessimism: True = 1 (the min), False = 0 (the mean)
         target_min = agent.pop("target_min")
         agent.setdefault("target_pessimism", 1.0 if target_min else 0.0)
+    agent.setdefault("bf16", False)  # runs from before the field trained in fp32
     return {**saved, "agent": agent}
 
 

@@ -65,6 +65,7 @@ class Trainer:
         from gac_dmc import rng
         from gac_dmc.agents import make_agent
         from gac_dmc.checkpointing import CheckpointStore
+        from gac_dmc.device import resolve_device
         from gac_dmc.envs import make_env
         from gac_dmc.replay import ReplayBuffer
 
@@ -73,9 +74,7 @@ class Trainer:
         # slow a run several-fold.
         threads = config.num_threads or max(1, min(4, len(os.sched_getaffinity(0)) - 1))
         torch.set_num_threads(threads)
-        device = config.device
-        if device == "auto":
-            device = "cuda" if torch.cuda.is_available() else "cpu"
+        device = resolve_device(config.device)
         rng.seed_global_rngs(config.seed)
         self.env = make_env(config.task, config.seed, config.action_repeat)
         obs_dim = self.env.observation_spec().shape[0]

@@ -151,6 +151,7 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
     import datetime
 
     from gac_dmc.config import ConfigError, config_differences, config_to_dict, read_saved
+    from gac_dmc.device import native_bf16, resolve_device
 
     paths = RunPaths(os.path.abspath(workdir))
     try:
@@ -158,9 +159,12 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
         lock = acquire_lock(paths.lock)
     except OSError as e:
         raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
+    saved = read_saved(paths.config) if os.path.exists(paths.config) else None
+    if config.agent.bf16 is None:  # auto: what the run used so far, else what the hardware runs
+        config.agent.bf16 = (bool(saved["agent"].get("bf16", False)) if saved else
+                             native_bf16(resolve_device(config.device)))
     current = config_to_dict(config)
-    if os.path.exists(paths.config):
-        saved = read_saved(paths.config)
+    if saved is not None:
         changed = config_differences(saved, current)
         if changed and not allow_config_change:
             shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in

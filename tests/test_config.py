@@ -128,3 +128,41 @@ def test_a_field_the_agent_does_not_read_is_refused_naming_its_readers():
             validate(config)
         config.agent.name = readers.split(", ")[0]
         validate(config)
+
+
+def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp_path):
+    import json
+
+    from gac_dmc.agents import make_agent
+    from gac_dmc.device import native_bf16
+    from gac_dmc.workdir import prepare_workdir
+
+    native = native_bf16("cpu")
+    config = base_config()
+    config.device = "cpu"
+    assert config.agent.bf16 is None
+    assert make_agent(config.agent, 4, 2, device="cpu", seed=0).bf16 == native
+    paths, lock = prepare_workdir(config, str(tmp_path / "new"), allow_config_change=False)
+    lock.close()
+    assert json.loads(open(paths.config).read())["agent"]["bf16"] == native
+    # A resumed run keeps the precision it started with, whatever this machine runs natively.
+    saved = json.loads(open(paths.config).read())
+    saved["agent"]["bf16"] = not native
+    (tmp_path / "new" / "config.json").write_text(json.dumps(saved))
+    again = base_config()
+    again.device = "cpu"
+    paths, lock = prepare_workdir(again, str(tmp_path / "new"), allow_config_change=False)
+    lock.close()
+    assert again.agent.bf16 == (not native)
+    explicit = base_config()
+    explicit.device, explicit.agent.bf16 = "cpu", native
+    with pytest.raises(ConfigError, match="agent.bf16"):
+        prepare_workdir(explicit, str(tmp_path / "new"), allow_config_change=False)
+    # A run saved before the field existed trained in fp32.
+    del saved["agent"]["bf16"]
+    (tmp_path / "new" / "config.json").write_text(json.dumps(saved))
+    old = base_config()
+    old.device = "cpu"
+    paths, lock = prepare_workdir(old, str(tmp_path / "new"), allow_config_change=False)
+    lock.close()
+    assert old.agent.bf16 is False

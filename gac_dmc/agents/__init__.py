@@ -41,7 +41,12 @@ def readers(field: str) -> list[str]:
 
 
 def make_agent(agent_config: Any, obs_dim: int, act_dim: int, *, device: str, seed: int):
-    """Builds `agent_config.name` from exactly the fields FIELDS lists for it."""
+    """Builds `agent_config.name` from exactly the fields FIELDS lists for it; bf16 None (auto)
+    becomes whether `device` runs bf16 natively."""
+    from gac_dmc.device import native_bf16
+
     kwargs = {k: tuple(agent_config[k]) if isinstance(agent_config[k], list) else agent_config[k]
               for k in FIELDS[agent_config.name]}
+    if kwargs["bf16"] is None:
+        kwargs["bf16"] = native_bf16(device)
     return AGENTS[agent_config.name](obs_dim, act_dim, **kwargs, device=device, seed=seed)

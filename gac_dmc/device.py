@@ -1,0 +1,23 @@
+"""Which torch device a run uses, and whether it computes bf16 natively."""
+
+from __future__ import annotations
+
+
+def resolve_device(name: str) -> str:
+    """config.device as a torch device: auto is cuda when a GPU is visible, else cpu."""
+    import torch
+
+    if name == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    return name
+
+
+def native_bf16(device: str) -> bool:
+    """Whether `device` has bf16 matmuls in hardware: a CUDA GPU that torch says supports bf16,
+    or a CPU with AMX or AVX512-BF16 as torch detects them; emulated bf16 is slower than fp32."""
+    import torch
+
+    if device == "cuda":
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch.cpu, torch >= 2.3
+    return any(getattr(torch.cpu, probe, lambda: False)() for probe in probes)
