@@ -57,10 +57,17 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     assert dry.returncode == 0, dry.stderr
     assert f"--config={os.path.join(REPO, 'configs', 'gac_plus.py')}" in dry.stdout
     assert "--config.num_env_steps=100000" in dry.stdout and not os.listdir(tmp_path)
-    table = subprocess.run([sys.executable, script, *common, "--table_only"],
-                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
-    assert ("| task | gac (ours, gac_plus agent.critic_width=64) | "
-            "sac (ours, gac_plus agent.critic_width=64) |") in table.stdout, table.stderr
+    # Precision follows the hardware unless given; the variant names bf16 exactly when it is on.
+    from gac_dmc.device import native_bf16, resolve_device
+
+    auto = " agent.bf16=true" if native_bf16(resolve_device("auto")) else ""
+    for extra, named in ((["--override=--config.agent.bf16=false"], ""), ([], auto),
+                         (["--override=--config.agent.bf16=true"], " agent.bf16=true")):
+        table = subprocess.run([sys.executable, script, *common, *extra, "--table_only"],
+                               capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+        variant = f"gac_plus{named} agent.critic_width=64"
+        assert f"| task | gac (ours, {variant}) | sac (ours, {variant}) |" in table.stdout, \
+            table.stderr
 
 
 def test_anchor_comparison_is_welchs_interval():
