@@ -110,3 +110,18 @@ def test_make_agent_maps_config_fields():
     assert isinstance(agent, GAC) and agent.num_samples == 5
     config.agent.name = "sac"
     assert type(make_agent(config.agent, OBS, ACT, device="cpu", seed=0)) is SAC
+
+
+def test_the_policy_runs_without_gac_dmc_as_workspace_md_describes():
+    """WORKSPACE.md's recipe (layer names, mean first then log-std, tanh) reproduces act()."""
+    config = base_config()
+    agent = make_agent(config.agent, OBS, ACT, device="cpu", seed=3)
+    tree = {k: v.detach().numpy() for k, v in agent.actor.state_dict().items()}
+    obs = np.random.default_rng(0).normal(size=OBS).astype(np.float32)
+    h = np.maximum(obs @ tree["net.0.weight"].T + tree["net.0.bias"], 0)
+    h = np.maximum(h @ tree["net.2.weight"].T + tree["net.2.bias"], 0)
+    out = h @ tree["net.4.weight"].T + tree["net.4.bias"]
+    mu, log_std = out[:ACT], np.clip(out[ACT:], config.agent.log_std_min, config.agent.log_std_max)
+    np.testing.assert_allclose(np.tanh(mu), agent.act(obs, "eval")[0], atol=1e-6)
+    _, torch_log_std = agent.actor(torch.as_tensor(obs)[None])
+    np.testing.assert_allclose(log_std, torch_log_std[0].detach().numpy(), atol=1e-6)
