@@ -20,7 +20,7 @@ from absl import app, flags
 
 from gac_dmc import results
 from gac_dmc.cli import parse_seeds
-from gac_dmc.config import ConfigError
+from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.metrics import RowsError
 from learning_table import anchor_comparison, differences, read_anchors, table
 
@@ -81,11 +81,17 @@ def overrides() -> list[str]:
     return [*_EXTRA.value, f"--config.agent.bf16={str(bf16).lower()}"]
 
 
-def variant() -> str:
-    """The runs' name in the CSV: it says agent.bf16=true when they train in bf16 and nothing
+def variant(bf16: bool | None = None) -> str:
+    """The runs' name in the CSV: the config file and the overrides, with agent.bf16=true exactly
+    when the runs train in bf16 (`bf16`, default: what overrides() resolves to here) and nothing
     when in fp32, as every variant did before precision followed the hardware."""
-    named = [o for o in overrides() if o.lower() != "--config.agent.bf16=false"]
-    return _VARIANT.value or results.variant_name(_CONFIG.value, named)
+    if _VARIANT.value:
+        return _VARIANT.value
+    named = [o for o in overrides() if not o.startswith("--config.agent.bf16=")]
+    if bf16 is None:
+        bf16 = any(o.lower() == "--config.agent.bf16=true" for o in overrides())
+    return results.variant_name(_CONFIG.value,
+                                named + (["--config.agent.bf16=true"] if bf16 else []))
 
 
 def root() -> str:
@@ -131,8 +137,11 @@ def record(head: str) -> int:
             for seed in parse_seeds(_SEEDS.value):
                 workdir = os.path.join(root(), task, agent, f"seed{seed}")
                 if os.path.exists(os.path.join(workdir, "config.json")):
-                    rows += results.run_rows(workdir, _BENCHMARK.value, variant(), head)
-                    training += results.train_rows(workdir, _BENCHMARK.value, variant(), head)
+                    used = bool(read_saved(os.path.join(workdir, "config.json"))
+                                .get("agent", {}).get("bf16"))
+                    name = variant(bf16=used)  # what the run itself trained with
+                    rows += results.run_rows(workdir, _BENCHMARK.value, name, head)
+                    training += results.train_rows(workdir, _BENCHMARK.value, name, head)
     results.append(_TRAINING.value, training, results.TRAIN_COLUMNS)
     return results.append(_RESULTS.value, rows)
 
@@ -146,7 +155,10 @@ def run_grid() -> None:
             code = sweep.wait(timeout=_POLL_SECONDS)
             break
         except subprocess.TimeoutExpired:
-            record(head)
+            try:
+                record(head)
+            except (results.ResultsError, ConfigError, RowsError) as e:  # the runs go on
+                print(f"bench/learning.py: cannot record yet: {e}", file=sys.stderr, flush=True)
     added = record(head)
     print(f"recorded {added} new evaluations in {_RESULTS.value}")
     if code:

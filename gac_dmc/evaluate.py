@@ -36,8 +36,8 @@ _VIDEO_EVERY = flags.DEFINE_integer(
     "video_every", None, "Render the first episode of every k-th checkpoint (0: no videos). "
     "Default: every checkpoint when rendering on an NVIDIA GPU (MUJOCO_GL=egl); on a CPU, whose "
     "renders take minutes, the checkpoints at multiples of 200k env steps and the final one.")
-# On a CPU one 1000-step episode renders in 75-140 s: a video per 200k env steps keeps rendering
-# a few percent of the trainer's time even at humanoid speeds.
+# On a CPU a 1000-step episode takes tens of seconds to minutes to render (BENCHMARKS.md): a video
+# per 200k env steps keeps rendering a few percent of the trainer's time at humanoid speeds.
 CPU_VIDEO_INTERVAL = 200_000
 _CAMERA = flags.DEFINE_integer("camera_id", 0, "MuJoCo camera of the videos.")
 _HEIGHT = flags.DEFINE_integer("video_height", 240, "Video height in pixels.")

@@ -13,10 +13,11 @@ def load_policy(path: str):
 
     from gac_dmc.agents import AGENTS, make_agent
     from gac_dmc.checkpointing import IncompatibleCheckpoint, restore_path
+    from gac_dmc.config import complete_saved
 
     tree, meta = restore_path(path)
-    try:
-        agent_config = ConfigDict(meta["config"]["agent"])
+    try:  # fields added since the checkpoint was written hold what it used: their defaults
+        agent_config = ConfigDict(complete_saved(meta["config"])["agent"])
         if agent_config.name not in AGENTS:
             raise ValueError(f"unknown agent {agent_config.name!r}")
         agent = make_agent(agent_config, meta["obs_dim"], meta["act_dim"], device="cpu", seed=0)

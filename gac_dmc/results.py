@@ -8,6 +8,7 @@ stay local; these rows are what tables, plots and comparisons read once the fold
 from __future__ import annotations
 
 import csv
+import fcntl
 import os
 from typing import Any, Iterable
 
@@ -110,6 +111,14 @@ def append(path: str, new_rows: Iterable[dict[str, Any]],
            columns: tuple[str, ...] = COLUMNS) -> int:
     """Adds the rows not yet in `path` and returns how many; the file stays sorted by run and step
     and is replaced atomically. A row already there with other values is refused."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    with open(path + ".lock", "a") as lock:  # two grids may record into one file at once
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return _append_locked(path, new_rows, columns)
+
+
+def _append_locked(path: str, new_rows: Iterable[dict[str, Any]],
+                   columns: tuple[str, ...]) -> int:
     rows = {_key(r): r for r in read(path, columns)}
     added = 0
     for row in new_rows:
@@ -126,8 +135,7 @@ def append(path: str, new_rows: Iterable[dict[str, Any]],
                 f"{old[changed[0]]!r}, not {row[changed[0]]!r}: a rerun of the same run must "
                 "reproduce it; give a new run its own variant name")
     if added:
-        tmp = path + ".tmp"
-        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        tmp = f"{path}.{os.getpid()}.tmp"
         with open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=columns, lineterminator="\n")
             writer.writeheader()

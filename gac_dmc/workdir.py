@@ -161,7 +161,7 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
         raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
     saved = read_saved(paths.config) if os.path.exists(paths.config) else None
     if config.agent.bf16 is None:  # auto: what the run used so far, else what the hardware runs
-        config.agent.bf16 = (bool(saved["agent"].get("bf16", False)) if saved else
+        config.agent.bf16 = (bool(saved.get("agent", {}).get("bf16", False)) if saved else
                              native_bf16(resolve_device(config.device)))
     current = config_to_dict(config)
     if saved is not None:

@@ -156,7 +156,8 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
         _fake_run(root / "walker-run" / "gac" / f"seed{seed}", "walker-run", "gac", seed,
                   [(50000, 10.0), (100000, value)])
     command = [sys.executable, script, "--table_only", "--tasks=walker-run", "--agents=gac",
-               "--seeds=0-1", f"--root={root}", f"--results={csv_path}", "--commit=abc"]
+               "--seeds=0-1", "--override=--config.agent.bf16=false", f"--root={root}",
+               f"--results={csv_path}", "--commit=abc"]
     for _ in range(2):
         proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO,
                               timeout=HANG_GUARD_S)

@@ -35,3 +35,24 @@ def test_a_folder_that_is_no_checkpoint_is_reported(tmp_path):
     (tmp_path / "junk").mkdir()
     with pytest.raises(CheckpointError, match="not a gac_dmc checkpoint"):
         restore_path(str(tmp_path / "junk"))
+
+
+def test_a_policy_saved_before_later_config_fields_still_loads(tmp_path):
+    """Checkpoint metadata written before fields such as warmup_actions or bf16 existed loads
+    with those fields at their defaults, which is what the run used."""
+    from gac_dmc.agents import make_agent
+    from gac_dmc.config import base_config, config_to_dict
+    from gac_dmc.policy import load_policy
+
+    config = base_config()
+    agent = make_agent(config.agent, 24, 6, device="cpu", seed=0)
+    old = config_to_dict(config)
+    for field in ("warmup_actions", "init", "bf16", "target_pessimism"):
+        del old["agent"][field]
+    old["agent"]["target_min"] = True
+    store = CheckpointStore(str(tmp_path / "policy"))
+    store.save(0, agent.policy_state(), {"config": old, "obs_dim": 24, "act_dim": 6})
+    store.close()
+    loaded, _ = load_policy(str(tmp_path / "policy" / "0"))
+    obs = np.zeros(24, np.float32)
+    np.testing.assert_array_equal(loaded.act(obs, "eval")[0], agent.act(obs, "eval")[0])
