@@ -46,6 +46,16 @@ def test_episode_length_counts_the_control_steps_that_ran(tmp_path):
     assert row["episode_length"] == 1000
 
 
+def test_progress_lines_say_how_the_eta_was_estimated(tmp_path):
+    proc = run_train(str(tmp_path / "run"), "--config.warmup_steps=2000",
+                     "--config.num_env_steps=3000", "--config.eval_interval=1000",
+                     "--config.checkpoint_interval=1000")
+    etas = [line.rpartition("| ")[2] for line in proc.stdout.splitlines() if "ETA" in line]
+    assert len(etas) == 3  # one per 1000-step episode
+    assert etas[0].endswith("(update phase timed at start)")  # warm-up: the learner was timed
+    assert etas[2] == "ETA 0:00:00 (update phase measured)"
+
+
 def test_policy_checkpoint_holds_what_acting_needs(tiny_run):
     tree, meta = CheckpointStore(RunPaths(tiny_run).policy, read_only=True).restore(400)
     assert set(tree) == {"actor", "critic"}
