@@ -54,13 +54,19 @@ def read(path: str, columns: tuple[str, ...] = COLUMNS) -> list[dict[str, Any]]:
         if missing:
             raise ResultsError(f"{path} is not a results CSV: it lacks the columns "
                                f"{', '.join(sorted(missing))}")
-        rows = []
+        rows, seen = [], {}
         for line, raw in enumerate(reader, start=2):
             try:
+                if None in raw.values() or None in raw:  # a field short or too many
+                    raise ValueError
                 rows.append({k: _parse(k, raw[k]) for k in columns})
             except (TypeError, ValueError):
                 raise ResultsError(f"{path}:{line} is not a valid row ({raw}); fix or delete "
                                    "that line") from None
+            if _key(rows[-1]) in seen:  # e.g. left by a merge of two branches' rows
+                raise ResultsError(f"{path}:{line} repeats the run and step of line "
+                                   f"{seen[_key(rows[-1])]}; keep one of them")
+            seen[_key(rows[-1])] = line
     return rows
 
 

@@ -222,3 +222,18 @@ def test_training_diagnostics_are_means_since_the_previous_evaluation(tmp_path):
     assert results.append(path, rows, results.TRAIN_COLUMNS) == 2
     assert results.read(path, results.TRAIN_COLUMNS) == rows
     assert results.append(path, rows, results.TRAIN_COLUMNS) == 0
+
+
+def test_a_results_csv_with_a_short_or_repeated_row_is_refused_in_one_line(tmp_path):
+    from gac_dmc import results
+
+    path = tmp_path / "learning.csv"
+    results.append(str(path), [_row("walker-run", "gac", 0, 0, 1.0)])
+    good = path.read_text()
+    path.write_text(good + good.splitlines()[1] + "\n")
+    with pytest.raises(results.ResultsError, match="learning.csv:3 repeats the run and step of "
+                                                   "line 2"):
+        results.read(str(path))
+    path.write_text(good + good.splitlines()[1].rpartition(",")[0] + "\n")
+    with pytest.raises(results.ResultsError, match="learning.csv:3 is not a valid row"):
+        results.read(str(path))
