@@ -71,6 +71,8 @@ def overrides() -> list[str]:
     if any(o.startswith("--config.agent.bf16=") for o in _EXTRA.value):
         return list(_EXTRA.value)
     path, _, arg = _CONFIG.value.partition(":")
+    if not os.path.isfile(path):
+        raise ConfigError(f"--config={_CONFIG.value}: no such config file")
     spec = importlib.util.spec_from_file_location("bench_config", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
