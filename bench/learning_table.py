@@ -3,7 +3,6 @@ and differences between agents or variants with Welch intervals."""
 
 from __future__ import annotations
 
-import csv
 import os
 from typing import Any
 
@@ -25,16 +24,14 @@ Anchor = tuple[float, float, int]  # published mean, standard deviation, number 
 
 
 def read_anchors(path: str, env_steps: int) -> dict[str, dict[str, Anchor]]:
-    """task -> {source agent: (mean, std, seeds)} at exactly `env_steps`."""
-    anchors: dict[str, dict[str, Anchor]] = {}
+    """task -> {source agent: (mean, std, seeds)} at exactly `env_steps`; none without the file."""
+    from gac_dmc.curves import read_anchors as read_all
+
     if not os.path.exists(path):
-        return anchors
-    with open(path) as f:
-        for row in csv.DictReader(f):
-            if int(row["env_steps"]) == env_steps:
-                anchors.setdefault(row["task"], {})[row["agent"]] = (
-                    float(row["mean_return"]), float(row["std_return"]), int(row["n_seeds"]))
-    return anchors
+        return {}
+    return {task: {agent: (mean, std, n) for agent, points in agents.items()
+                   for steps, mean, std, n in points if steps == env_steps}
+            for task, agents in read_all(path).items()}
 
 
 def welch_interval(ours: np.ndarray, anchor: Anchor, confidence: float = 0.95

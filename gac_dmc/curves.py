@@ -17,7 +17,8 @@ from gac_dmc.workdir import RunPaths
 
 Curve = dict[str, dict[int, float]]  # "eval" (and for run folders "explore") -> {step: return}
 Groups = dict[str, dict[str, list[Curve]]]  # task -> label -> one curve per run
-Anchors = dict[str, dict[str, list[tuple[int, float, float]]]]  # task -> agent -> (steps, mean, std)
+# task -> agent -> (env steps, mean, std, seeds) of each published point
+Anchors = dict[str, dict[str, list[tuple[int, float, float, int]]]]
 
 
 def find_runs(paths: Iterable[str]) -> list[str]:
@@ -100,5 +101,6 @@ def read_anchors(path: str) -> Anchors:
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
             anchors.setdefault(row["task"], {}).setdefault(row["agent"], []).append(
-                (int(row["env_steps"]), float(row["mean_return"]), float(row["std_return"])))
+                (int(row["env_steps"]), float(row["mean_return"]), float(row["std_return"]),
+                 int(row["n_seeds"])))
     return anchors

@@ -73,7 +73,7 @@ def plot(groups: Groups, output: str, anchors: Anchors | None = None) -> None:
                 for i, (agent, points) in enumerate(published):
                     points = [p for p in points if p[0] <= 1.05 * last]
                     if points:
-                        x, y, err = zip(*points)
+                        x, y, err, _ = zip(*points)
                         shift = (i - (len(published) - 1) / 2) * 0.015 * last  # side by side
                         ax.errorbar(np.array(x) + shift, y, yerr=err, fmt="osD^vP*X"[i % 8],
                                     color="0.3",
