@@ -12,6 +12,7 @@ that CSV is what is committed, and every table is printed from it.
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 import sys
@@ -61,7 +62,8 @@ _ANCHORS = flags.DEFINE_string(
 _POLL_SECONDS = 60.0
 
 
-def overrides() -> list[str]:
+@functools.cache  # the flags are fixed once parsed; the config file is read once
+def overrides() -> tuple[str, ...]:
     """--override's values, with the precision made explicit where the config leaves it to the
     hardware (agent.bf16 None): bf16 where this machine runs it natively, else fp32."""
     import importlib.util
@@ -69,7 +71,7 @@ def overrides() -> list[str]:
     from gac_dmc.device import native_bf16, resolve_device
 
     if any(o.startswith("--config.agent.bf16=") for o in _EXTRA.value):
-        return list(_EXTRA.value)
+        return tuple(_EXTRA.value)
     path, _, arg = _CONFIG.value.partition(":")
     if not os.path.isfile(path):
         raise ConfigError(f"--config={_CONFIG.value}: no such config file")
@@ -78,9 +80,9 @@ def overrides() -> list[str]:
     spec.loader.exec_module(module)
     config = module.get_config(arg) if arg else module.get_config()
     if config.agent.bf16 is not None:
-        return list(_EXTRA.value)
+        return tuple(_EXTRA.value)
     bf16 = native_bf16(resolve_device(config.device))
-    return [*_EXTRA.value, f"--config.agent.bf16={str(bf16).lower()}"]
+    return (*_EXTRA.value, f"--config.agent.bf16={str(bf16).lower()}")
 
 
 def variant(bf16: bool | None = None) -> str:
