@@ -1,7 +1,11 @@
 """One sweep job: a trainer and the evaluator following its workdir, as a submitit Checkpointable.
 
-On a time limit or preemption submitit calls `checkpoint`: the trainer gets SIGTERM, writes a full
-checkpoint and exits, and the same job is requeued; it then resumes from that checkpoint.
+Two ways a Slurm job is interrupted, both ending in a resume from the trainer's checkpoint:
+- At the time limit Slurm sends USR2 (`--signal_delay_s` before it): submitit calls `checkpoint`,
+  which stops both children with SIGTERM (the trainer saves a full checkpoint first) and asks
+  submitit to requeue this job.
+- On preemption, `scontrol requeue` or `scancel`, Slurm sends SIGTERM to every process of the job:
+  the trainer saves and exits with 143, and the job ends with one line; Slurm requeues it or not.
 """
 
 from __future__ import annotations
@@ -10,12 +14,16 @@ import os
 import signal
 import subprocess
 import sys
+import time
 
 import submitit
 
 from gac_dmc.workdir import open_append
 
 _CHILDREN: dict[str, subprocess.Popen] = {}  # live processes of this job; never pickled
+_SIGTERM_EXIT = (128 + signal.SIGTERM, -signal.SIGTERM)  # saved and exited, or killed before
+# Of the warning window, what stopping the evaluator and requeueing the job may take.
+_REQUEUE_MARGIN_S = 20
 
 
 def _ignore_usr2() -> None:
@@ -27,8 +35,10 @@ def _ignore_usr2() -> None:
 class TrainAndEvaluate(submitit.helpers.Checkpointable):
     """Runs `train_command` to completion with `eval_command` beside it."""
 
-    def __init__(self, train_command: list[str], eval_command: list[str], workdir: str):
+    def __init__(self, train_command: list[str], eval_command: list[str], workdir: str,
+                 signal_delay_s: float = 120):
         self.train_command, self.eval_command, self.workdir = train_command, eval_command, workdir
+        self.signal_delay_s = signal_delay_s
 
     def __call__(self) -> str:
         os.makedirs(os.path.join(self.workdir, "eval"), exist_ok=True)
@@ -37,8 +47,14 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
                                                  preexec_fn=_ignore_usr2)
         _CHILDREN["train"] = subprocess.Popen(self.train_command, preexec_fn=_ignore_usr2)
         code = _CHILDREN["train"].wait()
+        if code in _SIGTERM_EXIT:
+            _stop(("eval",), _REQUEUE_MARGIN_S)
+            # SystemExit, not an exception: submitit records no result, so a requeued job reruns.
+            sys.exit(f"gac_dmc: the trainer in {self.workdir} was stopped by SIGTERM (Slurm "
+                     "requeued, preempted or cancelled this job); a requeued job resumes from "
+                     "its newest checkpoint")
         if code != 0:
-            _stop("eval")
+            _stop(("eval",), _REQUEUE_MARGIN_S)
             raise RuntimeError(f"trainer in {self.workdir} exited with code {code}")
         code = _CHILDREN["eval"].wait()  # it stops by itself once DONE is there and all are scored
         if code != 0:
@@ -48,19 +64,35 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
 
     def checkpoint(self, *args, **kwargs) -> submitit.helpers.DelayedSubmission:
         """Lets the trainer save, then asks submitit to requeue this job."""
-        _stop("train")
-        _stop("eval")
+        _stop(("train", "eval"), max(self.signal_delay_s - _REQUEUE_MARGIN_S, 1))
         return super().checkpoint(*args, **kwargs)
 
 
-def _stop(name: str, timeout: float = 100) -> None:
-    """SIGTERM, then wait: the trainer saves a full checkpoint before it exits."""
-    proc = _CHILDREN.get(name)
-    if proc is not None and proc.poll() is None:
+def _exited(proc: subprocess.Popen) -> bool:
+    """Whether `proc` has exited, without reaping it.
+
+    `checkpoint` runs in a signal handler that interrupted `proc.wait()` in `__call__`; that
+    wait holds the Popen's lock, so `poll` and `wait` here would report it running until timeout.
+    """
+    if proc.returncode is not None:
+        return True
+    try:
+        return os.waitid(os.P_PID, proc.pid, os.WEXITED | os.WNOHANG | os.WNOWAIT) is not None
+    except ChildProcessError:  # reaped already
+        return True
+
+
+def _stop(names: tuple[str, ...], timeout_s: float) -> None:
+    """SIGTERM to each child, then wait for all within `timeout_s`; the trainer saves first."""
+    procs = [p for p in (_CHILDREN.get(n) for n in names) if p is not None and not _exited(p)]
+    for proc in procs:
         proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            print(f"{name} did not stop within {timeout} s (Slurm's signal_delay_s is 120); "
-                  "killing it", file=sys.stderr)
+    deadline = time.monotonic() + timeout_s
+    while not all(_exited(p) for p in procs) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for name in names:
+        proc = _CHILDREN.get(name)
+        if proc is not None and not _exited(proc):
+            print(f"gac_dmc: {name} did not stop within {timeout_s:.0f} s of SIGTERM; killing "
+                  "it", file=sys.stderr)
             proc.kill()

@@ -1,4 +1,4 @@
-"""Prints where each run of a sweep stands: python launch/status.py --root=runs/<sweep>."""
+"""Prints where each run of a sweep stands, and its Slurm job: launch/status.py --root=<sweep>."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.curves import find_runs
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
+from gac_dmc.slurm_queue import QueueError, queue_states, recorded_jobs
 
 _ROOT = flags.DEFINE_string("root", None, "Sweep folder (or any folder holding runs).")
 
@@ -19,25 +20,44 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.1f}"
 
 
+def slurm_jobs(root: str) -> dict[str, str] | None:
+    """{workdir: "job id STATE"} of a Slurm sweep at `root`; None for a sweep that never used it."""
+    jobs = recorded_jobs(os.path.join(root, ".submitit"))
+    if not jobs:
+        return None
+    try:
+        states = queue_states()
+    except QueueError as e:
+        print(f"status: warning: {e}; job states unknown", file=sys.stderr)
+        states = {}
+    return {w: f"{j} {states.get(j, '-')}" for w, j in jobs.items()}
+
+
 def main(argv: list[str]) -> None:
     logging.set_verbosity(logging.WARNING)
     if len(argv) > 1 or not _ROOT.value:
         sys.exit("status: error: usage: python launch/status.py --root=<sweep folder>")
     if not os.path.isdir(_ROOT.value):
         sys.exit(f"status: error: no such folder: {_ROOT.value}")
-    runs = find_runs([_ROOT.value])
+    root = os.path.abspath(_ROOT.value)
+    jobs = slurm_jobs(root)
+    # A submitted run whose trainer has not started yet has no config.json.
+    runs = sorted({*find_runs([root]), *(jobs or {})})
     if not runs:
         sys.exit(f"status: error: no runs under {_ROOT.value}")
-    root = os.path.abspath(_ROOT.value)
-    print(f"{'run':<40} {'state':<11} {'env steps':>10} {'scored':>7} {'last':>8} {'best':>8}")
+    header = f"{'run':<40} {'state':<11} {'env steps':>10} {'scored':>7} {'last':>8} {'best':>8}"
+    print(header + ("  slurm job" if jobs is not None else ""))
     for run in runs:
         try:
             s = run_status(run)
         except RowsError as e:
             sys.exit(f"status: error: {e}")
-        print(f"{os.path.relpath(run, root):<40} {s.state:<11} {s.env_steps:>10} "
-              f"{s.scored:>3}/{s.policy_checkpoints:<3} {_fmt(s.last_return):>8} "
-              f"{_fmt(s.best_return):>8}")
+        line = (f"{os.path.relpath(run, root):<40} {s.state:<11} {s.env_steps:>10} "
+                f"{s.scored:>3}/{s.policy_checkpoints:<3} {_fmt(s.last_return):>8} "
+                f"{_fmt(s.best_return):>8}")
+        if jobs is not None:
+            line += f"  {jobs.get(run, '-')}"
+        print(line)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds,
 from gac_dmc.config import ConfigError, validate
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
+from gac_dmc.slurm_queue import QueueError, queued_runs, record_jobs
 
 _CONFIG = flags.DEFINE_string("config", "configs/base.py", "Config file (as for gac_dmc.train).")
 _TASKS = flags.DEFINE_list("tasks", None, "Comma-separated suite tasks, e.g. walker-walk,walker-run.")
@@ -38,6 +39,12 @@ _EVAL_FLAGS = flags.DEFINE_string(
     "eval_flags", "--num_episodes=10", "Flags of each run's gac_dmc.evaluate (videos: its default).")
 _TIME_MIN = flags.DEFINE_float(
     "time_min", 24 * 60, "Job time limit in minutes; at the limit a job saves and is requeued.")
+_SIGNAL_DELAY = flags.DEFINE_integer(
+    "signal_delay_s", 120, "Slurm: seconds before the time limit at which the job is told to save "
+    "(USR2): the trainer's checkpoint must be written within them.")
+_MAX_REQUEUES = flags.DEFINE_integer(
+    "max_requeues", 10, "Slurm: how many times submitit requeues a job that reached its time "
+    "limit (a preemption late in an allocation counts as one); then rerun the sweep.")
 _PARTITION = flags.DEFINE_string("partition", None, "Slurm partition.")
 _ACCOUNT = flags.DEFINE_string("account", None, "Slurm account.")
 _QOS = flags.DEFINE_string("qos", None, "Slurm quality of service.")
@@ -53,6 +60,9 @@ _SETUP = flags.DEFINE_multi_string(
     "slurm_setup", [], "Shell lines run before each Slurm job, e.g. 'source .venv/bin/activate'.")
 
 _RESERVED = ("--config.task=", "--config.agent.name=", "--config.seed=")
+# A job spends at most a tenth of its allocation in the warning window.
+_TIME_PER_SIGNAL_DELAY = 10
+_MIN_SIGNAL_DELAY_S = 30
 
 
 @dataclasses.dataclass(frozen=True)
@@ -139,6 +149,19 @@ def sbatch_options() -> dict[str, str]:
     return options
 
 
+def check_slurm_time() -> None:
+    """Refuses a warning window too short to save in, or a time limit that it would dominate."""
+    delay, limit_s = _SIGNAL_DELAY.value, _TIME_MIN.value * 60
+    if delay < _MIN_SIGNAL_DELAY_S:
+        raise ConfigError(f"--signal_delay_s={delay} leaves too little time to write a "
+                          f"checkpoint; use at least {_MIN_SIGNAL_DELAY_S}")
+    if limit_s < _TIME_PER_SIGNAL_DELAY * delay:
+        raise ConfigError(
+            f"--time_min={_TIME_MIN.value:g} is shorter than {_TIME_PER_SIGNAL_DELAY} x "
+            f"--signal_delay_s={delay} ({_TIME_PER_SIGNAL_DELAY * delay / 60:g} min): each job "
+            "would spend much of its allocation saving and requeueing; raise --time_min")
+
+
 def make_executor(kind: str, folder: str, preview: bool = False):
     """A submitit executor with this sweep's resources."""
     import submitit
@@ -148,20 +171,22 @@ def make_executor(kind: str, folder: str, preview: bool = False):
         executor.update_parameters(timeout_min=_TIME_MIN.value)
         return executor
     try:
-        executor = _slurm_executor_class(preview)(folder=folder)
+        executor = _slurm_executor_class(preview)(folder=folder,
+                                                  max_num_timeout=_MAX_REQUEUES.value)
     except RuntimeError as e:
         raise ConfigError(f"{e} (--executor=slurm runs on a Slurm login node)") from None
     params = {"time": int(_TIME_MIN.value), "cpus_per_task": _CPUS.value,
               "mem": f"{int(_MEM_GB.value * 1024)}MB", "array_parallelism": _ARRAY_PARALLELISM.value,
-              "job_name": "gac_dmc", "signal_delay_s": 120, "setup": list(_SETUP.value)}
+              "job_name": "gac_dmc", "signal_delay_s": _SIGNAL_DELAY.value, "setup": list(_SETUP.value)}
     if _GPUS.value:
         params["gpus_per_node"] = _GPUS.value
     for name, flag in (("partition", _PARTITION), ("account", _ACCOUNT), ("qos", _QOS),
                        ("constraint", _CONSTRAINT)):
         if flag.value:
             params[name] = flag.value
-    if _SBATCH.value:
-        params["additional_parameters"] = sbatch_options()
+    # Requeueable even where the cluster's JobRequeue default says otherwise: preemption and
+    # submitit's requeue at the time limit both need it.
+    params["additional_parameters"] = {"requeue": True, **sbatch_options()}
     executor.update_parameters(**params)
     return executor
 
@@ -174,16 +199,37 @@ def slurm_script(executor, num_jobs: int) -> str:
     return array._make_submission_file_text(array._submitit_command_str, "preview")
 
 
-def run_local(executor, runs: list[Run], max_parallel: int) -> int:
-    """Keeps at most `max_parallel` jobs running until all end; returns the number that failed."""
+def make_job(run: Run):
+    """The submitit job of one run."""
     from gac_dmc.run_job import TrainAndEvaluate
 
+    return TrainAndEvaluate(list(run.train_command), list(run.eval_command), run.workdir,
+                            signal_delay_s=_SIGNAL_DELAY.value)
+
+
+def submit_slurm(executor, folder: str, runs: list[Run], finished: int) -> None:
+    """Submits the runs that have no job in the Slurm queue, and records their job ids."""
+    queued = queued_runs(folder, [r.workdir for r in runs])
+    todo = [r for r in runs if r.workdir not in queued]
+    print(f"{finished + len(runs)} runs: {finished} finished, {len(queued)} queued on Slurm, "
+          f"{len(todo)} to submit", flush=True)
+    for workdir, (job_id, state) in sorted(queued.items()):
+        print(f"  queued: {workdir} (job {job_id}, {state})")
+    if not todo:
+        return
+    with executor.batch():
+        jobs = [executor.submit(make_job(r)) for r in todo]
+    record_jobs(folder, {r.workdir: j.job_id for r, j in zip(todo, jobs)})
+    print(f"submitted {len(jobs)} jobs: {jobs[0].job_id.split('_')[0]}", flush=True)
+
+
+def run_local(executor, runs: list[Run], max_parallel: int) -> int:
+    """Keeps at most `max_parallel` jobs running until all end; returns the number that failed."""
     queue, running, failed = list(runs), {}, 0
     while queue or running:
         while queue and len(running) < max_parallel:
             run = queue.pop(0)
-            job = executor.submit(TrainAndEvaluate(list(run.train_command),
-                                                   list(run.eval_command), run.workdir))
+            job = executor.submit(make_job(run))
             running[job] = run
             print(f"started {run.workdir} (job {job.job_id})", flush=True)
         time.sleep(1.0)
@@ -221,6 +267,8 @@ def main(argv: list[str]) -> None:
         if not _TASKS.value or not _ROOT.value:
             raise ConfigError("--tasks and --root are required")
         sbatch_options()
+        if _EXECUTOR.value == "slurm":
+            check_slurm_time()
         runs = build_grid(_CONFIG.value, _OVERRIDES, _TASKS.value, _AGENTS.value,
                           parse_seeds(_SEEDS.value), _ROOT.value, _THREADS.value,
                           _EVAL_FLAGS.value)
@@ -241,21 +289,18 @@ def main(argv: list[str]) -> None:
         todo = [r for r in runs if run_status(r.workdir).state != "done"]
     except RowsError as e:
         sys.exit(f"sweep: error: {e}")
-    print(f"{len(runs)} runs: {len(runs) - len(todo)} finished, {len(todo)} to run", flush=True)
+    if _EXECUTOR.value == "local" or not todo:
+        print(f"{len(runs)} runs: {len(runs) - len(todo)} finished, {len(todo)} to run",
+              flush=True)
     if not todo:
         return
     try:
         executor = make_executor(_EXECUTOR.value, folder)
-    except ConfigError as e:
+        if _EXECUTOR.value == "slurm":
+            submit_slurm(executor, folder, todo, len(runs) - len(todo))
+            return
+    except (ConfigError, QueueError) as e:
         sys.exit(f"sweep: error: {e}")
-    if _EXECUTOR.value == "slurm":
-        from gac_dmc.run_job import TrainAndEvaluate
-
-        with executor.batch():
-            jobs = [executor.submit(TrainAndEvaluate(list(r.train_command), list(r.eval_command),
-                                                     r.workdir)) for r in todo]
-        print(f"submitted {len(jobs)} jobs: {jobs[0].job_id.split('_')[0]}")
-        return
     failed = run_local(executor, todo, _MAX_PARALLEL.value or os.cpu_count() or 1)
     if failed:
         sys.exit(f"sweep: {failed} of {len(todo)} runs failed; rerun the same command to resume")
