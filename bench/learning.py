@@ -48,6 +48,10 @@ _RESULTS = flags.DEFINE_string("results", os.path.join(REPO, "bench", "results",
 _TRAINING = flags.DEFINE_string(
     "training_results", os.path.join(REPO, "bench", "results", "learning_training.csv"),
     "CSV of training diagnostics (alpha, Q, pi_E's entropy and rank, beta_t, ...) per evaluation.")
+_FIRST_REWARD = flags.DEFINE_string(
+    "first_reward_results", os.path.join(REPO, "bench", "results", "learning_first_reward.csv"),
+    "CSV of each run's first non-zero training reward: env step, episode, reward, and GAC's "
+    "pi_E then (beta_t, weight entropy, rank).")
 _BENCHMARK = flags.DEFINE_string("benchmark", "learning", "The benchmark column of the rows.")
 _COMMIT = flags.DEFINE_string(
     "commit", None, "Commit column of new rows; default: this checkout's HEAD (-dirty when its code "
@@ -133,9 +137,9 @@ def commit() -> str:
 
 
 def record(head: str) -> int:
-    """Appends the evaluations of the grid's local run folders, and their training diagnostics,
-    not yet in the results CSVs; returns how many evaluations were new."""
-    rows, training = [], []
+    """Appends the evaluations of the grid's local run folders, their training diagnostics and
+    first rewards, not yet in the results CSVs; returns how many evaluations were new."""
+    rows, training, first_rewards = [], [], []
     for task in _TASKS.value:
         for agent in _AGENTS.value:
             for seed in parse_seeds(_SEEDS.value):
@@ -146,7 +150,11 @@ def record(head: str) -> int:
                     name = variant(bf16=used)  # what the run itself trained with
                     rows += results.run_rows(workdir, _BENCHMARK.value, name, head)
                     training += results.train_rows(workdir, _BENCHMARK.value, name, head)
+                    first_rewards += results.first_reward_rows(workdir, _BENCHMARK.value, name,
+                                                               head)
     results.append(_TRAINING.value, training, results.TRAIN_COLUMNS)
+    results.append(_FIRST_REWARD.value, first_rewards, results.FIRST_REWARD_COLUMNS,
+                   results.RUN_KEY)
     return results.append(_RESULTS.value, rows)
 
 

@@ -14,7 +14,7 @@ from typing import Any, Iterable
 
 from gac_dmc.config import read_saved
 from gac_dmc.metrics import read_rows, score_row_problem, train_row_problem
-from gac_dmc.workdir import RunPaths
+from gac_dmc.workdir import RunPaths, read_json
 
 KEY = ("benchmark", "task", "agent", "variant", "seed", "env_steps")  # one row per evaluation
 COLUMNS = (*KEY, "eval_return", "eval_return_std", "num_episodes", "commit")
@@ -23,8 +23,24 @@ COLUMNS = (*KEY, "eval_return", "eval_return_std", "num_episodes", "commit")
 TRAIN_METRICS = ("episode_return", "alpha", "entropy", "q_mean", "target_q_mean", "critic_loss",
                  "beta_t", "pi_e_entropy", "pi_e_rank")
 TRAIN_COLUMNS = (*KEY, "episodes", *TRAIN_METRICS, "commit")
+# When a run first saw a non-zero reward (metrics/first_reward.json): env_steps is that step, and
+# pi_E's state then is empty for other agents and in warm-up. Keyed by run, not step, so a rerun
+# that saw it at another step is refused like any rerun that does not reproduce its run.
+RUN_KEY = KEY[:-1]
+FIRST_REWARD_METRICS = ("beta_t", "pi_e_entropy", "pi_e_rank")
+FIRST_REWARD_COLUMNS = (*KEY, "episode", "reward", "warmup", *FIRST_REWARD_METRICS, "commit")
+
+
+def _bool(text: str) -> bool:
+    """What csv writes for a bool; anything else makes the row invalid."""
+    if text not in ("True", "False"):
+        raise ValueError(f"not a bool: {text!r}")
+    return text == "True"
+
+
 _TYPES = {"seed": int, "env_steps": int, "eval_return": float, "eval_return_std": float,
-          "num_episodes": int, "episodes": int, **{m: float for m in TRAIN_METRICS}}
+          "num_episodes": int, "episodes": int, "episode": int, "reward": float, "warmup": _bool,
+          **{m: float for m in TRAIN_METRICS}}
 
 
 def _parse(column: str, text: str) -> Any:
@@ -44,8 +60,9 @@ def variant_name(config_file: str, overrides: Iterable[str]) -> str:
     return " ".join([stem, *sorted(o.removeprefix("--config.") for o in overrides)])
 
 
-def read(path: str, columns: tuple[str, ...] = COLUMNS) -> list[dict[str, Any]]:
-    """All rows of a results CSV (of `columns`), typed; a missing file has none."""
+def read(path: str, columns: tuple[str, ...] = COLUMNS,
+         key: tuple[str, ...] = KEY) -> list[dict[str, Any]]:
+    """All rows of a results CSV (of `columns`, one per `key`), typed; a missing file has none."""
     if not os.path.exists(path):
         return []
     with open(path, newline="") as f:
@@ -63,10 +80,11 @@ def read(path: str, columns: tuple[str, ...] = COLUMNS) -> list[dict[str, Any]]:
             except (TypeError, ValueError):
                 raise ResultsError(f"{path}:{line} is not a valid row ({raw}); fix or delete "
                                    "that line") from None
-            if _key(rows[-1]) in seen:  # e.g. left by a merge of two branches' rows
-                raise ResultsError(f"{path}:{line} repeats the run and step of line "
-                                   f"{seen[_key(rows[-1])]}; keep one of them")
-            seen[_key(rows[-1])] = line
+            if _key(rows[-1], key) in seen:  # e.g. left by a merge of two branches' rows
+                what = "run and step" if "env_steps" in key else "run"
+                raise ResultsError(f"{path}:{line} repeats the {what} of line "
+                                   f"{seen[_key(rows[-1], key)]}; keep one of them")
+            seen[_key(rows[-1], key)] = line
     return rows
 
 
@@ -109,37 +127,58 @@ def train_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[
     return rows
 
 
-def _key(row: dict[str, Any]) -> tuple:
-    return tuple(row[k] for k in KEY)
+def first_reward_rows(workdir: str, benchmark: str, variant: str,
+                      commit: str) -> list[dict[str, Any]]:
+    """The run's first non-zero training reward as a row, or none while it has not seen one."""
+    paths = RunPaths(workdir)
+    if not os.path.exists(paths.first_reward):
+        return []
+    config = read_saved(paths.config)
+    try:
+        record = read_json(paths.first_reward)
+        seen = {"env_steps": int(record["env_steps"]), "episode": int(record["episode"]),
+                "reward": float(record["reward"]), "warmup": bool(record["warmup"]),
+                **{m: None if record.get(m) is None else float(record[m])
+                   for m in FIRST_REWARD_METRICS}}
+    except (ValueError, TypeError, KeyError) as e:
+        raise ResultsError(f"{paths.first_reward} is not a first-reward record ({e!r}); restore "
+                           "it from the run, or delete it to record no row for the run") from None
+    return [{"benchmark": benchmark, "task": config["task"], "agent": config["agent"]["name"],
+             "variant": variant, "seed": int(config["seed"]), **seen, "commit": commit}]
 
 
-def append(path: str, new_rows: Iterable[dict[str, Any]],
-           columns: tuple[str, ...] = COLUMNS) -> int:
-    """Adds the rows not yet in `path` and returns how many; the file stays sorted by run and step
-    and is replaced atomically. A row already there with other values is refused."""
+def _key(row: dict[str, Any], key: tuple[str, ...] = KEY) -> tuple:
+    return tuple(row[k] for k in key)
+
+
+def append(path: str, new_rows: Iterable[dict[str, Any]], columns: tuple[str, ...] = COLUMNS,
+           key: tuple[str, ...] = KEY) -> int:
+    """Adds the rows not yet in `path` (one per `key`) and returns how many; the file stays sorted
+    by `key` and is replaced atomically. A row already there with other values is refused."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path + ".lock", "a") as lock:  # two grids may record into one file at once
         fcntl.flock(lock, fcntl.LOCK_EX)
-        return _append_locked(path, new_rows, columns)
+        return _append_locked(path, new_rows, columns, key)
 
 
-def _append_locked(path: str, new_rows: Iterable[dict[str, Any]],
-                   columns: tuple[str, ...]) -> int:
-    rows = {_key(r): r for r in read(path, columns)}
+def _append_locked(path: str, new_rows: Iterable[dict[str, Any]], columns: tuple[str, ...],
+                   key: tuple[str, ...]) -> int:
+    rows = {_key(r, key): r for r in read(path, columns, key)}
     added = 0
     for row in new_rows:
-        old = rows.get(_key(row))
+        old = rows.get(_key(row, key))
         if old is None:
-            rows[_key(row)] = row
+            rows[_key(row, key)] = row
             added += 1
             continue
-        changed = [c for c in columns if c not in (*KEY, "commit") and old[c] != row[c]]
+        changed = [c for c in columns if c not in (*key, "commit") and old[c] != row[c]]
         if changed:
+            at = f" at {row['env_steps']} env steps" if "env_steps" in key else ""
             raise ResultsError(
                 f"{path} already has {row['task']} {row['agent']} seed {row['seed']} of variant "
-                f"{row['variant']!r} at {row['env_steps']} env steps with {changed[0]} "
-                f"{old[changed[0]]!r}, not {row[changed[0]]!r}: a rerun of the same run must "
-                "reproduce it; give a new run its own variant name")
+                f"{row['variant']!r}{at} with {changed[0]} {old[changed[0]]!r}, not "
+                f"{row[changed[0]]!r}: a rerun of the same run must reproduce it; give a new run "
+                "its own variant name")
     if added:
         tmp = f"{path}.{os.getpid()}.tmp"
         with open(tmp, "w", newline="") as f:

@@ -85,6 +85,9 @@ class Trainer:
         self.metadata = {"config": config_to_dict(config), "obs_dim": obs_dim, "act_dim": act_dim,
                          "device": device, "threads": threads}
         self.remaining = RemainingTime(config.warmup_steps, config.num_env_steps)
+        # The file's existence is the whole state, kept out of checkpoints: a run resumed from
+        # before the reward replays the same steps (bit-identical on CPU) and leaves it alone.
+        self._first_reward_seen = os.path.exists(paths.first_reward)
         self._stop_signal: int | None = None
 
     # ---- checkpoints -------------------------------------------------------------------------
@@ -194,6 +197,15 @@ class Trainer:
         self._clock, self._clock_steps = time.time(), loop["env_steps"]  # the timing excluded
         loop.update(sums={}, counts={}, needs_reset=True)
 
+    def _record_first_reward(self, reward: float, warmup: bool, info: dict[str, float]) -> None:
+        """When a sparse task first paid off, with the exploration diagnostics of the action that
+        earned it (none in warm-up; pi_E's for GAC), written once per run."""
+        loop = self.loop
+        write_json_atomic(self.paths.first_reward, {
+            "env_steps": loop["env_steps"], "episode": loop["episode"] + 1, "reward": reward,
+            "warmup": warmup, **info})
+        self._first_reward_seen = True
+
     def _agent_step(self) -> None:
         c, loop = self.config, self.loop
         if loop["needs_reset"]:
@@ -209,6 +221,8 @@ class Trainer:
         loop["env_steps"] += c.action_repeat
         loop["episode_return"] += float(time_step.reward)
         loop["episode_length"] += self.env.last_control_steps()
+        if not self._first_reward_seen and abs(time_step.reward) > 0:
+            self._record_first_reward(float(time_step.reward), warmup, info)
         self._accumulate(info)
         if loop["env_steps"] >= c.warmup_steps:
             before = loop["env_steps"] - c.action_repeat

@@ -41,6 +41,10 @@ class RunPaths:
         return self._join("metrics", "train.jsonl")
 
     @property
+    def first_reward(self) -> str:
+        return self._join("metrics", "first_reward.json")
+
+    @property
     def train_tensorboard(self) -> str:
         return self._join("tensorboard", "train")
 
