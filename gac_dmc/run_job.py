@@ -22,8 +22,9 @@ from gac_dmc.workdir import open_append
 
 _CHILDREN: dict[str, subprocess.Popen] = {}  # live processes of this job; never pickled
 _SIGTERM_EXIT = (128 + signal.SIGTERM, -signal.SIGTERM)  # saved and exited, or killed before
-# Of the warning window, what stopping the evaluator and requeueing the job may take.
+# Of the warning window, what is left after the trainer's save: pickling and requeueing the job.
 _REQUEUE_MARGIN_S = 20
+_EVAL_STOP_S = 20  # the evaluator saves nothing; it only finishes the line it writes
 
 
 def _ignore_usr2() -> None:
@@ -34,6 +35,8 @@ def _ignore_usr2() -> None:
 
 class TrainAndEvaluate(submitit.helpers.Checkpointable):
     """Runs `train_command` to completion with `eval_command` beside it."""
+
+    signal_delay_s: float = 120  # also for jobs pickled before it was an argument
 
     def __init__(self, train_command: list[str], eval_command: list[str], workdir: str,
                  signal_delay_s: float = 120):
@@ -48,13 +51,13 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
         _CHILDREN["train"] = subprocess.Popen(self.train_command, preexec_fn=_ignore_usr2)
         code = _CHILDREN["train"].wait()
         if code in _SIGTERM_EXIT:
-            _stop(("eval",), _REQUEUE_MARGIN_S)
-            # SystemExit, not an exception: submitit records no result, so a requeued job reruns.
-            sys.exit(f"gac_dmc: the trainer in {self.workdir} was stopped by SIGTERM (Slurm "
-                     "requeued, preempted or cancelled this job); a requeued job resumes from "
-                     "its newest checkpoint")
+            _stop(("eval",), _EVAL_STOP_S)
+            # SystemExit, not an exception: no traceback and no error result for the sweep.
+            sys.exit(f"gac_dmc: the trainer in {self.workdir} was stopped by SIGTERM (a "
+                     "preemption, requeue or cancel of this job); it resumes from its newest "
+                     "checkpoint when the job or the sweep runs again")
         if code != 0:
-            _stop(("eval",), _REQUEUE_MARGIN_S)
+            _stop(("eval",), _EVAL_STOP_S)
             raise RuntimeError(f"trainer in {self.workdir} exited with code {code}")
         code = _CHILDREN["eval"].wait()  # it stops by itself once DONE is there and all are scored
         if code != 0:
@@ -69,11 +72,8 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
 
 
 def _exited(proc: subprocess.Popen) -> bool:
-    """Whether `proc` has exited, without reaping it.
-
-    `checkpoint` runs in a signal handler that interrupted `proc.wait()` in `__call__`; that
-    wait holds the Popen's lock, so `poll` and `wait` here would report it running until timeout.
-    """
+    """Whether `proc` has exited, asked without Popen's lock: `checkpoint` runs in a signal handler
+    that interrupted `proc.wait()`, which holds it, so `poll` would say "running" until timeout."""
     if proc.returncode is not None:
         return True
     try:

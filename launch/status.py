@@ -11,7 +11,7 @@ from gac_dmc.cli import one_line_flags_parser
 from gac_dmc.curves import find_runs
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
-from gac_dmc.slurm_queue import QueueError, queue_states, recorded_jobs
+from gac_dmc.slurm_queue import QueueError, job_comment, queue_states, recorded_jobs
 
 _ROOT = flags.DEFINE_string("root", None, "Sweep folder (or any folder holding runs).")
 
@@ -22,7 +22,8 @@ def _fmt(value: float | None) -> str:
 
 def slurm_jobs(root: str) -> dict[str, str] | None:
     """{workdir: "job id STATE"} of a Slurm sweep at `root`; None for a sweep that never used it."""
-    jobs = recorded_jobs(os.path.join(root, ".submitit"))
+    folder = os.path.join(root, ".submitit")
+    jobs = recorded_jobs(folder)
     if not jobs:
         return None
     try:
@@ -30,7 +31,8 @@ def slurm_jobs(root: str) -> dict[str, str] | None:
     except QueueError as e:
         print(f"status: warning: {e}; job states unknown", file=sys.stderr)
         states = {}
-    return {w: f"{j} {states.get(j, '-')}" for w, j in jobs.items()}
+    ours = {j: state for j, (state, comment) in states.items() if comment == job_comment(folder)}
+    return {w: f"{j} {ours.get(j, '-')}" for w, j in jobs.items()}
 
 
 def main(argv: list[str]) -> None:

@@ -15,6 +15,7 @@ import os
 import shlex
 import sys
 import time
+from typing import TYPE_CHECKING
 
 from absl import app, flags, logging
 
@@ -23,7 +24,13 @@ from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds,
 from gac_dmc.config import ConfigError, validate
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
-from gac_dmc.slurm_queue import QueueError, queued_runs, record_jobs
+from gac_dmc.slurm_queue import (QueueError, job_comment, queued_runs, record_jobs,
+                                  submission_lock)
+
+if TYPE_CHECKING:
+    import submitit
+
+    from gac_dmc.run_job import TrainAndEvaluate
 
 _CONFIG = flags.DEFINE_string("config", "configs/base.py", "Config file (as for gac_dmc.train).")
 _TASKS = flags.DEFINE_list("tasks", None, "Comma-separated suite tasks, e.g. walker-walk,walker-run.")
@@ -40,11 +47,11 @@ _EVAL_FLAGS = flags.DEFINE_string(
 _TIME_MIN = flags.DEFINE_float(
     "time_min", 24 * 60, "Job time limit in minutes; at the limit a job saves and is requeued.")
 _SIGNAL_DELAY = flags.DEFINE_integer(
-    "signal_delay_s", 120, "Slurm: seconds before the time limit at which the job is told to save "
-    "(USR2): the trainer's checkpoint must be written within them.")
+    "signal_delay_s", 120, "Seconds before the time limit at which a job is told to save (USR2): "
+    "the trainer's checkpoint must be written within them, less 20 s to requeue.")
 _MAX_REQUEUES = flags.DEFINE_integer(
-    "max_requeues", 10, "Slurm: how many times submitit requeues a job that reached its time "
-    "limit (a preemption late in an allocation counts as one); then rerun the sweep.")
+    "max_requeues", 10, "How many times submitit requeues a job that reached its time limit; "
+    "then rerun the sweep.")
 _PARTITION = flags.DEFINE_string("partition", None, "Slurm partition.")
 _ACCOUNT = flags.DEFINE_string("account", None, "Slurm account.")
 _QOS = flags.DEFINE_string("qos", None, "Slurm quality of service.")
@@ -145,6 +152,9 @@ def sbatch_options() -> dict[str, str]:
         if not sep or not name or name.startswith("-"):
             raise ConfigError(f"--sbatch={option!r} must be name=value, e.g. "
                               "--sbatch=reservation=rl")
+        if name == "comment":
+            raise ConfigError("--sbatch=comment=... is taken: the sweep marks its jobs with "
+                              "the Slurm comment to recognise them in the queue")
         options[name] = value
     return options
 
@@ -167,8 +177,9 @@ def make_executor(kind: str, folder: str, preview: bool = False):
     import submitit
 
     if kind == "local":
-        executor = submitit.LocalExecutor(folder=folder)
-        executor.update_parameters(timeout_min=_TIME_MIN.value)
+        executor = submitit.LocalExecutor(folder=folder, max_num_timeout=_MAX_REQUEUES.value)
+        executor.update_parameters(timeout_min=_TIME_MIN.value,
+                                   signal_delay_s=_SIGNAL_DELAY.value)
         return executor
     try:
         executor = _slurm_executor_class(preview)(folder=folder,
@@ -186,7 +197,8 @@ def make_executor(kind: str, folder: str, preview: bool = False):
             params[name] = flag.value
     # Requeueable even where the cluster's JobRequeue default says otherwise: preemption and
     # submitit's requeue at the time limit both need it.
-    params["additional_parameters"] = {"requeue": True, **sbatch_options()}
+    params["additional_parameters"] = {"requeue": True, "comment": job_comment(folder),
+                                       **sbatch_options()}
     executor.update_parameters(**params)
     return executor
 
@@ -199,7 +211,7 @@ def slurm_script(executor, num_jobs: int) -> str:
     return array._make_submission_file_text(array._submitit_command_str, "preview")
 
 
-def make_job(run: Run):
+def make_job(run: Run) -> TrainAndEvaluate:
     """The submitit job of one run."""
     from gac_dmc.run_job import TrainAndEvaluate
 
@@ -207,19 +219,21 @@ def make_job(run: Run):
                             signal_delay_s=_SIGNAL_DELAY.value)
 
 
-def submit_slurm(executor, folder: str, runs: list[Run], finished: int) -> None:
+def submit_slurm(executor: submitit.SlurmExecutor, folder: str, runs: list[Run],
+                 finished: int) -> None:
     """Submits the runs that have no job in the Slurm queue, and records their job ids."""
-    queued = queued_runs(folder, [r.workdir for r in runs])
-    todo = [r for r in runs if r.workdir not in queued]
-    print(f"{finished + len(runs)} runs: {finished} finished, {len(queued)} queued on Slurm, "
-          f"{len(todo)} to submit", flush=True)
-    for workdir, (job_id, state) in sorted(queued.items()):
-        print(f"  queued: {workdir} (job {job_id}, {state})")
-    if not todo:
-        return
-    with executor.batch():
-        jobs = [executor.submit(make_job(r)) for r in todo]
-    record_jobs(folder, {r.workdir: j.job_id for r, j in zip(todo, jobs)})
+    with submission_lock(folder):
+        queued = queued_runs(folder, [r.workdir for r in runs])
+        todo = [r for r in runs if r.workdir not in queued]
+        print(f"{finished + len(runs)} runs: {finished} finished, {len(queued)} queued on "
+              f"Slurm, {len(todo)} to submit", flush=True)
+        for workdir, (job_id, state) in sorted(queued.items()):
+            print(f"  queued: {workdir} (job {job_id}, {state})")
+        if not todo:
+            return
+        with executor.batch():
+            jobs = [executor.submit(make_job(r)) for r in todo]
+        record_jobs(folder, {r.workdir: j.job_id for r, j in zip(todo, jobs)})
     print(f"submitted {len(jobs)} jobs: {jobs[0].job_id.split('_')[0]}", flush=True)
 
 

@@ -6,10 +6,11 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import time
-from typing import Iterator
+from typing import Callable, Iterator
 
 DAEMONS = ("munged", "mungekey", "slurmctld", "slurmd")
 CLIENTS = ("sbatch", "squeue", "scontrol", "scancel", "srun", "sinfo")
@@ -54,7 +55,9 @@ def _conf(folder: str, host: str, munge_socket: str) -> str:
         "ProctrackType=proctrack/linuxproc", "TaskPlugin=task/none",
         "JobAcctGatherType=jobacct_gather/none", "AccountingStorageType=accounting_storage/none",
         "SelectType=select/cons_tres", "SelectTypeParameters=CR_CPU", "MpiDefault=none",
-        "ReturnToService=2", "SchedulerType=sched/backfill", "KillWait=30", "MinJobAge=300",
+        "ReturnToService=2", "SchedulerType=sched/backfill", "MinJobAge=300",
+        # SIGTERM to SIGKILL on a requeue: long enough for a trainer's save on a busy machine.
+        "KillWait=120",
         f"NodeName={host} CPUs={os.cpu_count()} RealMemory={_memory_mb() // 2} State=UNKNOWN",
         f"PartitionName=test Nodes={host} Default=YES MaxTime=INFINITE State=UP", ""])
 
@@ -68,12 +71,32 @@ def _last_lines(logs: list[str]) -> str:
     return "; ".join(lines) or "no log"
 
 
-def _wait_for(check, what: str, logs: list[str]) -> None:
+def _wait_for(check: Callable[[], bool], what: str, logs: list[str]) -> None:
     deadline = time.monotonic() + START_GUARD_S
     while not check():
         if time.monotonic() > deadline:
             raise Unavailable(f"{what} did not come up ({_last_lines(logs)})")
         time.sleep(0.2)
+
+
+def _end_jobs(programs: dict[str, str], env: dict[str, str]) -> None:
+    """Cancels every job and kills what is left of them while slurmd still knows their pids."""
+    def client(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(args, env=env, capture_output=True, text=True,
+                              timeout=START_GUARD_S)
+
+    def no_jobs() -> bool:
+        queue = client(programs["squeue"], "--noheader")
+        return queue.returncode != 0 or not queue.stdout.strip()
+
+    with contextlib.suppress(subprocess.TimeoutExpired, Unavailable):
+        client(programs["scancel"], "--full", f"--user={os.getuid()}")
+        _wait_for(no_jobs, "the end of every job", [])
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        pids = client(programs["scontrol"], "listpids").stdout.split("\n")[1:]
+        for pid in {line.split()[0] for line in pids if line.split()}:
+            with contextlib.suppress(ProcessLookupError, ValueError):
+                os.kill(int(pid), signal.SIGKILL)
 
 
 @contextlib.contextmanager
@@ -112,19 +135,14 @@ def local_cluster(folder: str) -> Iterator[dict[str, str]]:
                     raise Unavailable(f"{daemon.args[0]} exited with {daemon.returncode} "
                                       f"({_last_lines(logs)})")
             out = subprocess.run([programs["sinfo"], "--noheader", "--format=%T"], env=env,
-                                 capture_output=True, text=True)
+                                 capture_output=True, text=True, timeout=START_GUARD_S)
             return out.returncode == 0 and out.stdout.strip() == "idle"
 
         _wait_for(idle, "the Slurm node", logs)
         yield env
     finally:
-        if len(daemons) == 3:  # end the jobs while slurmd is there to kill their processes
-            subprocess.run([programs["scancel"], "--full", f"--user={os.getuid()}"], env=env,
-                           capture_output=True)
-            with contextlib.suppress(Unavailable):
-                _wait_for(lambda: not subprocess.run(
-                    [programs["squeue"], "--noheader"], env=env, capture_output=True,
-                    text=True).stdout.strip(), "the end of every job", [])
+        if len(daemons) == 3:
+            _end_jobs(programs, env)
         for daemon in reversed(daemons):
             daemon.terminate()
         for daemon in reversed(daemons):

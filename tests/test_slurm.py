@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from typing import Any, Callable
 
 import pytest
 
@@ -13,14 +14,16 @@ from conftest import HANG_GUARD_S, REPO, TINY
 from gac_dmc.checkpointing import finalized_steps
 from gac_dmc.metrics import read_rows
 from gac_dmc.run_status import run_status
-from gac_dmc.slurm_queue import queue_states, recorded_jobs
+from gac_dmc.slurm_queue import (job_comment, queue_states, queued_runs, record_jobs,
+                                  recorded_jobs, submission_lock)
 from gac_dmc.workdir import RunPaths
 from slurm_cluster import Unavailable, local_cluster
 
 pytestmark = pytest.mark.slow
 
-SLURM_FLAGS = ("--executor=slurm", "--cpus_per_task=1", "--mem_gb=1", "--time_min=10",
-               "--signal_delay_s=30",
+# The default warning window, so that a busy machine has the usual 100 s to save in.
+SLURM_FLAGS = ("--executor=slurm", "--cpus_per_task=1", "--mem_gb=1", "--time_min=20",
+               "--signal_delay_s=120",
                "--eval_flags=--num_episodes=1 --video_every=0 --poll_seconds=0.3")
 
 
@@ -41,19 +44,19 @@ def cluster(tmp_path_factory):
         pytest.skip(f"no local Slurm cluster: {e}")
 
 
-def sweep(root, env, *flags):
+def sweep(root: str, env: dict[str, str], *flags: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "launch/sweep.py", "--config=configs/base.py", "--tasks=walker-walk",
          "--agents=gac,sac", "--seeds=0", f"--root={root}", *SLURM_FLAGS, *TINY, *flags],
         cwd=REPO, env=env, capture_output=True, text=True, timeout=HANG_GUARD_S)
 
 
-def slurm(env, *args) -> str:
+def slurm(env: dict[str, str], *args: str) -> str:
     return subprocess.run(args, env=env, capture_output=True, text=True, check=True,
                           timeout=HANG_GUARD_S).stdout
 
 
-def wait_until(check, what: str):
+def wait_until(check: Callable[[], Any], what: str) -> Any:
     deadline = time.monotonic() + HANG_GUARD_S
     while not (value := check()):
         assert time.monotonic() < deadline, f"hang guard: {what}"
@@ -62,8 +65,7 @@ def wait_until(check, what: str):
 
 
 def stopped_trainer(paths: RunPaths) -> int:
-    """The pid of the run's trainer, frozen once it is training (its signal handlers are set
-    when the step-0 policy is saved), so that a signal finds it mid-run however fast it is."""
+    """The run's trainer, frozen once training (step-0 policy saved: its handlers are set)."""
     wait_until(lambda: 0 in finalized_steps(paths.policy), f"training in {paths.root}")
     with open(paths.lock) as f:
         pid = int(f.read())
@@ -78,10 +80,10 @@ def sigterm_pending(pid: int) -> bool:
 
 
 def job_state(job_id: str) -> str | None:
-    return queue_states().get(job_id)
+    return queue_states().get(job_id, (None,))[0]
 
 
-def log(root, job_id: str, kind: str) -> str:
+def log(root: str, job_id: str, kind: str) -> str:
     with open(os.path.join(root, ".submitit", f"{job_id}_0_log.{kind}")) as f:
         return f.read()
 
@@ -107,6 +109,7 @@ def test_a_grid_survives_usr2_and_requeue_and_is_never_submitted_twice(cluster, 
     stopped_trainer(sac)
     slurm(cluster, "scontrol", "requeue", jobs[sac.root])
     wait_until(lambda: job_state(jobs[sac.root]) == "PENDING", "Slurm's requeue")
+    slurm(cluster, "scontrol", "hold", jobs[sac.root])
 
     again = sweep(root, cluster)
     assert again.returncode == 0, again.stderr
@@ -136,7 +139,21 @@ def test_a_grid_survives_usr2_and_requeue_and_is_never_submitted_twice(cluster, 
     assert "Requeued job" in log(root, jobs[gac.root], "out")  # by submitit, at once
     requeued = [line for line in log(root, jobs[sac.root], "err").splitlines()
                 if "was stopped by SIGTERM" in line]
-    assert len(requeued) == 1 and "a requeued job resumes from its newest checkpoint" in requeued[0]
+    assert len(requeued) == 1 and "it resumes from its newest checkpoint" in requeued[0]
 
     done = sweep(root, cluster)
     assert done.returncode == 0 and "2 runs: 2 finished, 0 to run" in done.stdout
+
+
+def test_a_recorded_job_id_counts_only_while_that_job_is_the_sweeps(cluster, tmp_path):
+    folder = str(tmp_path / ".submitit")
+    os.makedirs(folder)
+    hold = ("sbatch", "--parsable", "--hold", f"--output={tmp_path}/%j.out", "--wrap=true")
+    ours = slurm(cluster, *hold, f"--comment={job_comment(folder)}").strip()
+    other = slurm(cluster, *hold).strip()  # e.g. the id reused after a controller restart
+    with submission_lock(folder):
+        record_jobs(folder, {"/runs/a": ours, "/runs/b": other, "/runs/c": "999999"})
+    assert queued_runs(folder, ["/runs/a", "/runs/b", "/runs/c"]) == {"/runs/a": (ours, "PENDING")}
+    slurm(cluster, "scancel", ours, other)
+    wait_until(lambda: job_state(ours) == "CANCELLED", "the cancel")
+    assert queued_runs(folder, ["/runs/a"]) == {}

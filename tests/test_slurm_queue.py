@@ -8,8 +8,10 @@ from gac_dmc import slurm_queue
 def test_records_merge_and_a_resubmission_replaces_the_old_job(tmp_path):
     folder = str(tmp_path / ".submitit")
     assert slurm_queue.recorded_jobs(folder) == {}
-    slurm_queue.record_jobs(folder, {"/r/a": "7_0", "/r/b": "7_1"})
-    slurm_queue.record_jobs(folder, {"/r/b": "9_0"})
+    with slurm_queue.submission_lock(folder):
+        slurm_queue.record_jobs(folder, {"/r/a": "7_0", "/r/b": "7_1"})
+    with slurm_queue.submission_lock(folder):
+        slurm_queue.record_jobs(folder, {"/r/b": "9_0"})
     assert slurm_queue.recorded_jobs(folder) == {"/r/a": "7_0", "/r/b": "9_0"}
 
 

@@ -49,6 +49,7 @@ def test_slurm_dry_run_shows_the_submission_submitit_would_make(tmp_path):
     for line in ("#SBATCH --array=0-9%3", "#SBATCH --partition=gpu", "#SBATCH --time=600",
                  "#SBATCH --cpus-per-task=4", "#SBATCH --gpus-per-node=1", "#SBATCH --mem=16384MB",
                  "#SBATCH --signal=USR2@120", "#SBATCH --requeue", "source .venv/bin/activate",
+                 f"#SBATCH --comment=gac_dmc:{root}/.submitit",
                  "#SBATCH --account=rl", "#SBATCH --qos=high", "#SBATCH --constraint='a100|h100'",
                  "#SBATCH --reservation=paper", "#SBATCH --exclude=node7",
                  "-m submitit.core._submit"):
@@ -69,7 +70,9 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--executor=slurm", "--dry_run", "--time_min=3"),
              "--time_min=3 is shorter than 10 x --signal_delay_s=120 (20 min)"),
             (("--executor=slurm", "--dry_run", "--signal_delay_s=10"),
-             "--signal_delay_s=10 leaves too little time to write a checkpoint")):
+             "--signal_delay_s=10 leaves too little time to write a checkpoint"),
+            (("--executor=slurm", "--dry_run", "--sbatch=comment=mine"),
+             "--sbatch=comment=... is taken")):
         proc = subprocess.run(sweep_command(tmp_path / "s", *flags), cwd=REPO,
                               capture_output=True, text=True, timeout=HANG_GUARD_S)
         lines = proc.stderr.strip().splitlines()
