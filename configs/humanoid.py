@@ -9,5 +9,4 @@ from gac_dmc.config import base_config
 def get_config(task: str = "walk"):
     config = base_config(f"humanoid-{task}")
     config.num_env_steps = 2_000_000
-    config.checkpoint_interval = 50_000  # a full checkpoint holds the whole replay (up to 1M transitions)
     return config
