@@ -8,7 +8,7 @@ from typing import Any
 import ml_collections
 
 from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, readers
-from gac_dmc.agents.base import WARMUP_ACTIONS
+from gac_dmc.agents.base import TARGET_INITS, WARMUP_ACTIONS
 from gac_dmc.agents.gac import Q_CHOICES
 from gac_dmc.agents.sac import TEMPERATURE_LOSSES, UPDATE_ORDERS
 from gac_dmc.networks import INITS, LOG_STD_SQUASHES
@@ -17,6 +17,8 @@ from gac_dmc.networks import INITS, LOG_STD_SQUASHES
 # thread count changes how matmuls and QR sum); a resumed run may change them without
 # --allow_config_change.
 RUNTIME_FIELDS = ("num_threads", "device", "log_to_console")
+# config.update_schedule: when the trainer makes its updates (base_config says how).
+UPDATE_SCHEDULES = ("interleaved", "blocks")
 
 
 class ConfigError(ValueError):
@@ -47,6 +49,12 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     c.action_repeat = 2  # control steps per agent step; rewards are summed over them
     c.warmup_steps = 10_000  # env steps without updates, acted as agent.warmup_actions says
     c.updates_per_env_step = 1.0  # gradient updates per env step (x action_repeat per agent step)
+    # interleaved: each agent step's updates right after it. blocks: past warm-up, act for
+    # update_block_steps env steps with frozen networks, then make all of their updates (as many
+    # as interleaved, in its order and with its resets), as the authors' rlkit loop does; a
+    # checkpoint inside a block holds the networks the block started with.
+    c.update_schedule = "interleaved"
+    c.update_block_steps = 1000  # env steps per block of update_schedule="blocks"
     c.reset_interval = 0  # reset networks and Adam moments at its multiples past warm-up; 0: never
     c.batch_size = 256
     c.replay_capacity = 1_000_000  # transitions (agent steps)
@@ -82,11 +90,19 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     a.target_pessimism = 1.0
     # Settings where the SimBa repository's SAC (the SAC anchor) differs from the authors' rlkit
     # code; configs/simba_settings.py switches them all. Warm-up acts with the initial policy
-    # (policy) or uniformly at random (uniform). Weights: PyTorch's default init (default) or
-    # orthogonal, gain sqrt(2) in hidden and 1 in output layers, zero biases (orthogonal; also in
-    # residual blocks, where SimBa's own residual networks use He-normal instead).
+    # (policy) or uniformly at random (uniform). Weights: PyTorch's default init, the Gaussian
+    # actor's output layer U(+-1e-3) as rlkit's (default); orthogonal, gain sqrt(2) in hidden and 1
+    # in output layers, zero biases (orthogonal; also in residual blocks, where SimBa's own
+    # residual networks use He-normal instead); or the authors' rlkit init (rlkit): hidden weights
+    # U(+-1/sqrt(n)) with n the layer's output width (rlkit's fanin_init reads torch's [out, in]
+    # weight), biases 0.1, output layers U(+-3e-3) (critics, TD3's actor) and U(+-1e-3) (the
+    # Gaussian actor).
     a.warmup_actions = "policy"
     a.init = "default"
+    # Target critics start as copies of the online ones (copy) or, as the authors' rlkit builds
+    # them, as networks drawn separately from the agent's seed that the soft updates pull in
+    # (independent); TD3's target actor is a copy either way.
+    a.target_init = "copy"
     # SAC, GAC, OAC: the actor's log-std is clipped to [log_std_min, log_std_max] (clip) or squashed
     # into it by a tanh (tanh). Update order: temperature, then critic and actor from the same
     # parameters (rlkit), or actor, temperature, then critic with the new ones (actor_first).
@@ -184,7 +200,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
                        "agent.critic_lr", "agent.alpha_lr", "agent.tau", "agent.gamma",
                        "agent.init_alpha", "agent.num_samples", "agent.epoch_env_steps",
                        "agent.policy_delay", "agent.redraw_env_steps", "agent.critic_width",
-                       "agent.actor_width", "agent.n_step"))
+                       "agent.actor_width", "agent.n_step", "update_block_steps"))
     if config.batch_size > config.replay_capacity:
         raise ConfigError(f"config.batch_size={config.batch_size} must be at most "
                           f"replay_capacity={config.replay_capacity}: a batch is drawn from the "
@@ -208,8 +224,15 @@ def validate(config: ml_collections.ConfigDict) -> None:
     if config.reset_interval < 0:
         raise ConfigError(f"config.reset_interval must be >= 0 (0 = never), got "
                           f"{config.reset_interval}")
+    if config.update_schedule not in UPDATE_SCHEDULES:
+        raise ConfigError(f"config.update_schedule must be one of {', '.join(UPDATE_SCHEDULES)}, "
+                          f"got {config.update_schedule!r}")
+    if (config.update_schedule == "interleaved"
+            and config.update_block_steps != defaults.update_block_steps):
+        raise ConfigError(f"config.update_block_steps={config.update_block_steps} is only read "
+                          "with update_schedule=blocks; drop the setting or set the schedule")
     for name in ("num_env_steps", "warmup_steps", "eval_interval", "checkpoint_interval",
-                 "reset_interval"):
+                 "reset_interval", "update_block_steps"):
         if config[name] % config.action_repeat:
             raise ConfigError(
                 f"config.{name}={config[name]} must be a multiple of "
@@ -230,7 +253,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
         if config.agent[name] < 0:
             raise ConfigError(f"config.agent.{name} must be >= 0, got {config.agent[name]}")
     for name, choices in (("q_choice", Q_CHOICES), ("warmup_actions", WARMUP_ACTIONS),
-                          ("init", INITS), ("log_std_squash", LOG_STD_SQUASHES),
+                          ("init", INITS), ("target_init", TARGET_INITS),
+                          ("log_std_squash", LOG_STD_SQUASHES),
                           ("update_order", UPDATE_ORDERS), ("temperature_loss", TEMPERATURE_LOSSES)):
         if config.agent[name] not in choices:
             raise ConfigError(f"config.agent.{name} must be one of {', '.join(choices)}, got "

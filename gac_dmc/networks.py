@@ -9,7 +9,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-INITS = ("default", "orthogonal")
+INITS = ("default", "orthogonal", "rlkit")
 LOG_STD_SQUASHES = ("clip", "tanh")
 
 
@@ -82,6 +82,8 @@ class Critic(nn.Module):
             EnsembleLinear(num_critics, d_in, d_out) for d_in, d_out in zip(dims[:-1], dims[1:]))
         if init == "orthogonal":
             orthogonal_init_(self, head=self.layers[-1])
+        elif init == "rlkit":
+            rlkit_init_(self, head=self.layers[-1], head_bound=3e-3)  # rlkit Mlp's init_w
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         x = torch.cat([obs, action], dim=-1).expand(self.num_critics, -1, -1)
@@ -115,6 +117,25 @@ def orthogonal_init_(network: nn.Module, head: nn.Module) -> None:
             for weight in (layer.weight if isinstance(layer, EnsembleLinear) else [layer.weight]):
                 nn.init.orthogonal_(weight, gain)
             layer.bias.zero_()
+
+
+def rlkit_init_(network: nn.Module, head: nn.Module, head_bound: float) -> None:
+    """The authors' rlkit initialisation: `fanin_init` hidden weights, U(-1/sqrt(n), 1/sqrt(n))
+    with n the size of torch's [out, in] weight's first dimension (so the output width), biases
+    0.1; the output layer's weights and biases U(-head_bound, head_bound); per member in an
+    ensemble."""
+    with torch.no_grad():
+        for layer in network.modules():
+            if not isinstance(layer, (nn.Linear, EnsembleLinear)):
+                continue
+            if layer is head:
+                layer.weight.uniform_(-head_bound, head_bound)
+                layer.bias.uniform_(-head_bound, head_bound)
+                continue
+            out_dim = layer.weight.shape[-1 if isinstance(layer, EnsembleLinear) else 0]
+            bound = 1.0 / math.sqrt(out_dim)
+            layer.weight.uniform_(-bound, bound)
+            layer.bias.fill_(0.1)
 
 
 def mlp(in_dim: int, hidden_dims: Sequence[int], out_dim: int) -> nn.Sequential:
@@ -152,6 +173,8 @@ class Actor(nn.Module):
         head = self.net.head if num_blocks else self.net[-1]
         if init == "orthogonal":
             orthogonal_init_(self, head)
+        elif init == "rlkit":
+            rlkit_init_(self, head, head_bound=1e-3)  # the authors' TanhGaussianPolicy init_w
         else:
             nn.init.uniform_(head.weight, -1e-3, 1e-3)  # as the authors' (rlkit) policy head
             nn.init.uniform_(head.bias, -1e-3, 1e-3)
@@ -171,8 +194,11 @@ class DeterministicActor(nn.Module):
                  num_blocks: int = 0, width: int = 256, init: str = "default"):
         super().__init__()
         self.net = actor_net(obs_dim, hidden_dims, act_dim, num_blocks, width)
+        head = self.net.head if num_blocks else self.net[-1]
         if init == "orthogonal":
-            orthogonal_init_(self, self.net.head if num_blocks else self.net[-1])
+            orthogonal_init_(self, head)
+        elif init == "rlkit":
+            rlkit_init_(self, head, head_bound=3e-3)  # rlkit's TanhMlpPolicy (Mlp's init_w)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.tanh(self.net(obs))

@@ -82,6 +82,8 @@ class Trainer:
         self.updates_per_agent_step = int(config.updates_per_env_step * config.action_repeat)
         self.loop = {"env_steps": 0, "episode": 0, "episode_return": 0.0, "episode_length": 0,
                      "needs_reset": True, "obs": None, "sums": {}, "counts": {}}
+        if config.update_schedule == "blocks":
+            self.loop["deferred_steps"] = 0  # agent steps whose updates wait for the block's end
         self.metadata = {"config": config_to_dict(config), "obs_dim": obs_dim, "act_dim": act_dim,
                          "device": device, "threads": threads}
         self.remaining = RemainingTime(config.warmup_steps, config.num_env_steps)
@@ -142,6 +144,8 @@ class Trainer:
                     f"full checkpoint {step} does not fit this config or gac_dmc: {e}") from None
             rng.set_global_rng_state(tree["rng"])
             self.loop = tree["loop"]
+            if self.config.update_schedule == "blocks":  # also after a switch from interleaved
+                self.loop.setdefault("deferred_steps", 0)
             self._log(f"resumed from full checkpoint at env step {step}")
             return step
         return 0
@@ -225,20 +229,47 @@ class Trainer:
             self._record_first_reward(float(time_step.reward), warmup, info)
         self._accumulate(info)
         if loop["env_steps"] >= c.warmup_steps:
-            before = loop["env_steps"] - c.action_repeat
-            if c.reset_interval and before > c.warmup_steps and before % c.reset_interval == 0:
-                # Before this step's updates: a checkpoint at step `before` holds the networks
-                # trained up to it, and a run resumed from it draws the same reset.
-                self.agent.reset_networks()
-            for _ in range(self.updates_per_agent_step):
-                info = self.agent.update(self.replay.sample(c.batch_size, c.agent.n_step))
-                for key, value in info.items():
-                    if not math.isfinite(value):
-                        raise Diverged(f"{key} became {value} at env step {loop['env_steps']}; "
-                                       "no checkpoint written after the last finite one")
-                self._accumulate(info)
+            if c.update_schedule == "interleaved":
+                self._update(loop["env_steps"])
+            else:
+                loop["deferred_steps"] += 1
+                if self._block_ends(loop["env_steps"]):
+                    self._update_block()
         if time_step.last():
             self._end_episode()
+
+    def _update(self, env_steps: int) -> None:
+        """The updates owed for the agent step that reached `env_steps`, after the periodic reset
+        when one falls on it."""
+        c = self.config
+        before = env_steps - c.action_repeat
+        if c.reset_interval and before > c.warmup_steps and before % c.reset_interval == 0:
+            # Before this step's updates: a checkpoint at step `before` holds the networks
+            # trained up to it (or the block's deferred steps), and a run resumed from it draws
+            # the same reset.
+            self.agent.reset_networks()
+        for _ in range(self.updates_per_agent_step):
+            info = self.agent.update(self.replay.sample(c.batch_size, c.agent.n_step))
+            for key, value in info.items():
+                if not math.isfinite(value):
+                    raise Diverged(f"{key} became {value} at env step {env_steps}; no checkpoint "
+                                   "written after the last finite one")
+            self._accumulate(info)
+
+    def _block_ends(self, env_steps: int) -> bool:
+        """Whether a block of update_schedule="blocks" ends at `env_steps`: every
+        update_block_steps past warm-up (whose last step only starts the first), and at the end."""
+        since = env_steps - self.config.warmup_steps
+        return ((since > 0 and since % self.config.update_block_steps == 0)
+                or env_steps >= self.config.num_env_steps)
+
+    def _update_block(self) -> None:
+        """The updates deferred while the block was collected, each agent step's in turn: the
+        updates and resets of the interleaved schedule in its order, drawn from the whole block."""
+        loop, repeat = self.loop, self.config.action_repeat
+        while loop["deferred_steps"]:
+            self._update(loop["env_steps"] - (loop["deferred_steps"] - 1) * repeat)
+            loop["deferred_steps"] -= 1
 
     def _on_signal(self, signum: int, _frame) -> None:
         self._stop_signal = signum  # acted on between agent steps; a second signal changes nothing

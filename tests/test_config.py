@@ -52,6 +52,9 @@ def test_invalid_values_are_rejected(field, value, message):
 @pytest.mark.parametrize("override, message", [
     ("--config.agent.sample_range=-1", "config.agent.sample_range must be >= 0"),
     ("--config.warmup_steps=5000", "config.warmup_steps must be in [0, num_env_steps=1200)"),
+    ("--config.update_schedule=epoch", "config.update_schedule must be one of interleaved, blocks"),
+    ("--config.agent.target_init=zeros",
+     "config.agent.target_init must be one of copy, independent"),
 ])
 def test_cli_rejects_bad_values_with_one_line_and_writes_nothing(tmp_path, override, message):
     workdir = tmp_path / "run"

@@ -106,21 +106,29 @@ def _final_state(workdir):
     return tree, rows
 
 
-def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("schedule", [
+    (), ("--config.update_schedule=blocks", "--config.update_block_steps=600")],
+    ids=["interleaved", "blocks"])
+def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tmp_path, schedule):
     """Bitwise-identical parameters, optimizer, replay, RNGs and metric rows after two faults:
     kill -9 at env step 1100, after the episode row at 1000 that the full checkpoint at 800 does
-    not hold, then SIGTERM once the trainer has resumed, mid-episode."""
-    steps = "--config.num_env_steps=2400"
+    not hold, then SIGTERM once the trainer has resumed, mid-episode. With update blocks (ending
+    at 1000, 1600, 2200 and 2400) the checkpoint at 800 lies inside one, and so most likely does
+    the one SIGTERM writes."""
+    steps = ("--config.num_env_steps=2400", *schedule)
     reference = str(tmp_path / "reference")
-    run_train(reference, steps)
+    run_train(reference, *steps)
 
     workdir = str(tmp_path / "interrupted")
     paths = RunPaths(workdir)
-    run_train(workdir, steps, kill_at="step:1100")
+    run_train(workdir, *steps, kill_at="step:1100")
     assert [r["step"] for r in read_rows(paths.train_metrics)] == [1000]
     assert not os.path.exists(paths.done)
+    if schedule:  # the updates of env steps 400..800 still wait for the block's end
+        loop = CheckpointStore(paths.checkpoints, read_only=True).restore(800)[0]["loop"]
+        assert loop["deferred_steps"] == 201
 
-    proc = subprocess.Popen(train_command(workdir, steps), cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(train_command(workdir, *steps), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     read_until(proc, "resumed from full checkpoint at env step 800")
     proc.send_signal(signal.SIGTERM)
@@ -130,7 +138,7 @@ def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tmp_path
     stopped_at = max(CheckpointStore(paths.checkpoints, read_only=True).steps())
     assert 800 <= stopped_at < 2400
 
-    run_train(workdir, steps)
+    run_train(workdir, *steps)
     expected_tree, expected_rows = _final_state(reference)
     tree, rows = _final_state(workdir)
     assert_same(expected_tree, tree)

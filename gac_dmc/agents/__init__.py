@@ -18,7 +18,7 @@ from gac_dmc.agents.td3 import TD3
 AGENTS = {"gac": GAC, "sac": SAC, "td3": TD3, "oac": OAC, "rrs": RRS}
 
 _NETWORKS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
-             "actor_width", "init")
+             "actor_width", "init", "target_init")
 _TRAINING = ("actor_lr", "critic_lr", "gamma", "tau", "weight_decay", "bf16", "normalize_obs",
              "warmup_actions")
 _SOFT = ("alpha_lr", "init_alpha", "target_entropy", "target_pessimism", "log_std_min",

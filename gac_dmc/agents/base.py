@@ -1,4 +1,4 @@
-"""What every agent holds: an actor, a critic ensemble with its target copy, Adam and one RNG,
+"""What every agent holds: an actor, a critic ensemble with its target critics, Adam and one RNG,
 and what every agent may switch on: observation normalisation, n-step returns, network resets,
 decoupled weight decay."""
 
@@ -17,6 +17,7 @@ from gac_dmc.running_norm import RunningNorm
 
 ACT_MODES = ("warmup", "explore", "eval")
 WARMUP_ACTIONS = ("policy", "uniform")
+TARGET_INITS = ("copy", "independent")
 
 
 def critic_regression(q: torch.Tensor, target: torch.Tensor
@@ -55,22 +56,30 @@ class ActorCritic:
     def __init__(self, make_actor: Callable[[], nn.Module], make_critic: Callable[[], Critic], *,
                  obs_dim: int, actor_lr: float, critic_lr: float, gamma: float, tau: float,
                  device: str, seed: int, bf16: bool = False, normalize_obs: bool = False,
-                 warmup_actions: str = "policy", weight_decay: float = 0.0):
+                 warmup_actions: str = "policy", weight_decay: float = 0.0,
+                 target_init: str = "copy"):
         self.device = torch.device(device)
         self.bf16 = bf16
         self.warmup_actions = warmup_actions
         self.gamma, self.tau = gamma, tau
         self._make_actor, self._make_critic = make_actor, make_critic
+        self.target_init = target_init
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             self.actor = make_actor().to(self.device)
             self.critic = make_critic().to(self.device)
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+            target = self.fresh_target(self.critic)
+        self.critic_target = target.to(self.device).requires_grad_(False)
         self.actor_opt = self.adam(self.actor.parameters(), actor_lr, weight_decay)
         self.critic_opt = self.adam(self.critic.parameters(), critic_lr, weight_decay)
         self.generator = torch.Generator(self.device)
         self.generator.manual_seed(seed + 1)
         self.obs_norm = RunningNorm(obs_dim) if normalize_obs else None
+
+    def fresh_target(self, critic: Critic) -> Critic:
+        """Target critics as a copy of `critic`, or (target_init="independent", as the authors'
+        rlkit builds them) drawn anew from torch's RNG, left for the soft updates to pull in."""
+        return self._make_critic() if self.target_init == "independent" else copy.deepcopy(critic)
 
     def observe(self, obs: np.ndarray, mode: str) -> torch.Tensor:
         """The observation as the networks take it; training observations update the statistics."""
@@ -102,7 +111,7 @@ class ActorCritic:
             torch.manual_seed(seed)
             self.actor.load_state_dict(self._make_actor().state_dict())
             self.critic.load_state_dict(self._make_critic().state_dict())
-        self.critic_target.load_state_dict(self.critic.state_dict())
+            self.critic_target.load_state_dict(self.fresh_target(self.critic).state_dict())
         for opt in (self.actor_opt, self.critic_opt):
             opt.state.clear()
 

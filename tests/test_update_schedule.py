@@ -1,0 +1,99 @@
+"""update_schedule="blocks" (the authors' rlkit epochs): tiny real walker-walk trainings run in
+this process. Blocks of 300 env steps after 200 of warm-up end at 500, 800 and, cut short, at the
+budget's 1000."""
+
+import os
+import signal
+
+import pytest
+import torch
+
+from conftest import assert_same
+from gac_dmc import train
+from gac_dmc.checkpointing import CheckpointStore
+from gac_dmc.config import base_config, validate
+from gac_dmc.metrics import TIMING_KEYS, read_rows
+from gac_dmc.workdir import RunPaths, prepare_workdir
+
+BLOCK_ENDS = (500, 800, 1000)
+
+
+@pytest.fixture(autouse=True)
+def _keep_torch_threads():
+    """The trainer sets torch's thread count for the process; later tests get it back."""
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
+
+
+def trainer(workdir: str, schedule: str = "blocks") -> train.Trainer:
+    """A tiny walker-walk GAC trainer, with a reset every 400 env steps to be replayed in order."""
+    c = base_config("walker-walk")
+    c.agent.hidden_dims, c.agent.bf16, c.batch_size = (32, 32), False, 32
+    c.warmup_steps, c.num_env_steps, c.reset_interval = 200, 1000, 400
+    c.update_schedule = schedule
+    if schedule == "blocks":
+        c.update_block_steps = 300
+    c.eval_interval = c.checkpoint_interval = 400
+    c.keep_checkpoints, c.num_threads, c.log_to_console = 10, 1, False
+    validate(c)
+    paths, lock = prepare_workdir(c, workdir, allow_config_change=True)
+    lock.close()
+    return train.Trainer(c, paths)
+
+
+def updates_by_env_step(t: train.Trainer) -> list[int]:
+    """Runs t to the end; the env step counter at each of its updates."""
+    steps, update = [], t.agent.update
+
+    def counted_update(batch):
+        steps.append(t.loop["env_steps"])
+        return update(batch)
+
+    t.agent.update = counted_update
+    assert t.run() == 0
+    return steps
+
+
+def test_blocks_update_only_at_block_ends_and_as_often_as_interleaved(tmp_path):
+    """Two updates per agent step, from the last warm-up step (env step 200) on: the first block
+    makes 151 agent steps' updates, then 150 and 100; none while a block is collected."""
+    steps = updates_by_env_step(trainer(str(tmp_path / "blocks")))
+    assert {s: steps.count(s) for s in set(steps)} == dict(zip(BLOCK_ENDS, (302, 300, 200)))
+    interleaved = updates_by_env_step(trainer(str(tmp_path / "interleaved"), "interleaved"))
+    assert len(steps) == len(interleaved) == 802
+    assert sorted(set(interleaved)) == list(range(200, 1001, 2))
+
+
+def _stop_at(step: int):
+    """A kill_at hook that sends this process SIGTERM at env step `step`, as a scheduler would."""
+    def hook(point: str, value: int) -> None:
+        if point == "step" and value == step:
+            os.kill(os.getpid(), signal.SIGTERM)
+    return hook
+
+
+def _final(workdir: str) -> tuple[dict, list[dict]]:
+    paths = RunPaths(workdir)
+    tree, _ = CheckpointStore(paths.checkpoints, read_only=True).restore(1000)
+    rows = [{k: v for k, v in r.items() if k not in TIMING_KEYS}
+            for r in read_rows(paths.train_metrics)]
+    return tree, rows
+
+
+def test_a_run_stopped_mid_block_resumes_bit_identically(tmp_path, monkeypatch):
+    reference = str(tmp_path / "reference")
+    assert trainer(reference).run() == 0
+
+    workdir = str(tmp_path / "stopped")
+    monkeypatch.setattr(train, "kill_at", _stop_at(600))
+    assert trainer(workdir).run() == 128 + signal.SIGTERM
+    tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(600)
+    assert tree["loop"]["deferred_steps"] == 50  # env steps 502..600 wait for the block's end
+    monkeypatch.undo()
+    assert trainer(workdir).run() == 0
+
+    expected_tree, expected_rows = _final(reference)
+    tree, rows = _final(workdir)
+    assert_same(expected_tree, tree)
+    assert rows == expected_rows and [r["step"] for r in rows] == [1000]
