@@ -231,8 +231,9 @@ def validate(config: ml_collections.ConfigDict) -> None:
             and config.update_block_steps != defaults.update_block_steps):
         raise ConfigError(f"config.update_block_steps={config.update_block_steps} is only read "
                           "with update_schedule=blocks; drop the setting or set the schedule")
+    blocks = ("update_block_steps",) if config.update_schedule == "blocks" else ()
     for name in ("num_env_steps", "warmup_steps", "eval_interval", "checkpoint_interval",
-                 "reset_interval", "update_block_steps"):
+                 "reset_interval", *blocks):
         if config[name] % config.action_repeat:
             raise ConfigError(
                 f"config.{name}={config[name]} must be a multiple of "

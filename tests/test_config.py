@@ -15,6 +15,16 @@ def test_defaults_are_valid_and_match_the_paper():
     assert config.action_repeat == 2 and config.warmup_steps == 10_000
 
 
+def test_the_block_length_is_checked_against_the_repeat_only_where_blocks_are_used():
+    config = base_config()
+    config.action_repeat, config.warmup_steps, config.num_env_steps = 3, 9_000, 999_000
+    config.eval_interval, config.checkpoint_interval = 9_000, 21_000
+    validate(config)  # the default block of 1000 env steps is never read here
+    config.update_schedule = "blocks"
+    with pytest.raises(ConfigError, match="update_block_steps=1000 must be a multiple of"):
+        validate(config)
+
+
 @pytest.mark.parametrize("field, value, message", [
     ("task", "walker-fly", "unknown task 'walker-fly'; valid tasks: acrobot-swingup"),
     ("agent.name", "ppo", "unknown agent 'ppo'; valid agents: gac, oac, rrs, sac, td3"),
