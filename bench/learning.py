@@ -139,7 +139,7 @@ def commit() -> str:
 def record(head: str) -> int:
     """Appends the evaluations of the grid's local run folders, their training diagnostics and
     first rewards, not yet in the results CSVs; returns how many evaluations were new."""
-    rows, training, first_rewards = [], [], []
+    runs = []  # (workdir, variant name) of the runs that have started
     for task in _TASKS.value:
         for agent in _AGENTS.value:
             for seed in parse_seeds(_SEEDS.value):
@@ -147,15 +147,19 @@ def record(head: str) -> int:
                 if os.path.exists(os.path.join(workdir, "config.json")):
                     used = bool(read_saved(os.path.join(workdir, "config.json"))
                                 .get("agent", {}).get("bf16"))
-                    name = variant(bf16=used)  # what the run itself trained with
-                    rows += results.run_rows(workdir, _BENCHMARK.value, name, head)
-                    training += results.train_rows(workdir, _BENCHMARK.value, name, head)
-                    first_rewards += results.first_reward_rows(workdir, _BENCHMARK.value, name,
-                                                               head)
-    results.append(_TRAINING.value, training, results.TRAIN_COLUMNS)
-    results.append(_FIRST_REWARD.value, first_rewards, results.FIRST_REWARD_COLUMNS,
-                   results.RUN_KEY)
-    return results.append(_RESULTS.value, rows)
+                    runs.append((workdir, variant(bf16=used)))  # what the run trained with
+    bench = _BENCHMARK.value
+    # The evaluations first: a damaged diagnostic file must not hold them back.
+    added = results.append(_RESULTS.value, [row for w, name in runs
+                                            for row in results.run_rows(w, bench, name, head)])
+    results.append(_TRAINING.value, [row for w, name in runs
+                                     for row in results.train_rows(w, bench, name, head)],
+                   results.TRAIN_COLUMNS)
+    results.append(_FIRST_REWARD.value,
+                   [row for w, name in runs
+                    for row in results.first_reward_rows(w, bench, name, head)],
+                   results.FIRST_REWARD_COLUMNS, results.RUN_KEY)
+    return added
 
 
 def run_grid() -> None:

@@ -120,10 +120,8 @@ def orthogonal_init_(network: nn.Module, head: nn.Module) -> None:
 
 
 def rlkit_init_(network: nn.Module, head: nn.Module, head_bound: float) -> None:
-    """The authors' rlkit initialisation: `fanin_init` hidden weights, U(-1/sqrt(n), 1/sqrt(n))
-    with n the size of torch's [out, in] weight's first dimension (so the output width), biases
-    0.1; the output layer's weights and biases U(-head_bound, head_bound); per member in an
-    ensemble."""
+    """rlkit's init, as the authors ran it: hidden weights U(+-1/sqrt(output width)) (its
+    `fanin_init` on torch's [out, in]), biases 0.1, the output layer U(+-head_bound)."""
     with torch.no_grad():
         for layer in network.modules():
             if not isinstance(layer, (nn.Linear, EnsembleLinear)):

@@ -184,7 +184,7 @@ def _append_locked(path: str, new_rows: Iterable[dict[str, Any]], columns: tuple
         with open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=columns, lineterminator="\n")
             writer.writeheader()
-            writer.writerows(rows[key] for key in sorted(rows))  # str(float) round-trips
+            writer.writerows(rows[k] for k in sorted(rows))  # str(float) round-trips
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)

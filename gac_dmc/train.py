@@ -16,6 +16,7 @@ import sys
 import time
 from typing import Any
 
+import numpy as np
 from absl import app, flags, logging
 from ml_collections import ConfigDict, config_flags
 
@@ -24,7 +25,8 @@ from gac_dmc.config import ConfigError, config_to_dict, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.progress import RemainingTime
-from gac_dmc.workdir import LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, write_json_atomic
+from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, read_json,
+                             write_json_atomic)
 
 
 
@@ -87,6 +89,8 @@ class Trainer:
         self.metadata = {"config": config_to_dict(config), "obs_dim": obs_dim, "act_dim": act_dim,
                          "device": device, "threads": threads}
         self.remaining = RemainingTime(config.warmup_steps, config.num_env_steps)
+        self._eta_pending: tuple[int, float] = (0, 0.0)  # env steps and seconds not yet recorded
+        self._block_ended = False
         # The file's existence is the whole state, kept out of checkpoints: a run resumed from
         # before the reward replays the same steps (bit-identical on CPU) and leaves it alone.
         self._first_reward_seen = os.path.exists(paths.first_reward)
@@ -95,8 +99,6 @@ class Trainer:
     # ---- checkpoints -------------------------------------------------------------------------
     def _finite(self, agent_tree: dict[str, Any]) -> dict[str, Any]:
         """The agent's saved tree, after checking that its networks hold no NaN or inf."""
-        import numpy as np
-
         for name in ("actor", "critic"):
             for key, array in agent_tree[name].items():
                 if not np.isfinite(array).all():
@@ -146,9 +148,26 @@ class Trainer:
             self.loop = tree["loop"]
             if self.config.update_schedule == "blocks":  # also after a switch from interleaved
                 self.loop.setdefault("deferred_steps", 0)
+            elif self.loop.pop("deferred_steps", 0):
+                raise IncompatibleCheckpoint(
+                    f"full checkpoint {step} was saved inside an update block, with updates "
+                    "still owed; resume it with --config.update_schedule=blocks")
+            self._forget_first_reward_after(step)
             self._log(f"resumed from full checkpoint at env step {step}")
             return step
         return 0
+
+    def _forget_first_reward_after(self, step: int) -> None:
+        """A first reward recorded after the checkpoint belongs to a history the resume discards
+        (one taken on other threads or hardware may not come back): it is recorded anew."""
+        path = self.paths.first_reward
+        try:
+            later = self._first_reward_seen and read_json(path)["env_steps"] > step
+        except (ValueError, KeyError, TypeError):  # damaged: the results CSV reader says so
+            later = False
+        if later:
+            os.unlink(path)
+            self._first_reward_seen = False
 
     # ---- loop ----------------------------------------------------------------------------------
     def _log(self, message: str) -> None:
@@ -165,8 +184,6 @@ class Trainer:
     def _time_update_step(self, repeats: int = 10) -> float:
         """Seconds an update-phase env step adds to a warm-up one (exploration acting and the
         updates), timed on a copy of the agent with batches of its own: training is unchanged."""
-        import numpy as np
-
         c, agent = self.config, copy.deepcopy(self.agent)
         rng = np.random.default_rng(0)
         seconds = []
@@ -190,7 +207,13 @@ class Trainer:
                "steps_per_second": steps_done / max(now - self._clock, 1e-9),
                "elapsed_s": now - self._start_time}
         self.metrics.write(row)
-        self.remaining.record(loop["env_steps"], steps_done, now - self._clock)
+        self._eta_pending = (self._eta_pending[0] + steps_done,
+                             self._eta_pending[1] + now - self._clock)
+        # Under update blocks an episode may hold no updates: the ETA is given whole blocks.
+        if (c.update_schedule == "interleaved" or loop["env_steps"] <= c.warmup_steps
+                or self._block_ended):
+            self.remaining.record(loop["env_steps"], *self._eta_pending)
+            self._eta_pending, self._block_ended = (0, 0.0), False
         if (self.remaining.timed_extra_step_seconds is None and len(self.replay) >= c.batch_size
                 and loop["env_steps"] < c.warmup_steps):
             self.remaining.timed_extra_step_seconds = self._time_update_step()
@@ -202,12 +225,11 @@ class Trainer:
         loop.update(sums={}, counts={}, needs_reset=True)
 
     def _record_first_reward(self, reward: float, warmup: bool, info: dict[str, float]) -> None:
-        """When a sparse task first paid off, with the exploration diagnostics of the action that
-        earned it (none in warm-up; pi_E's for GAC), written once per run."""
+        """When a sparse task first paid off, and how the agent explored at that action."""
         loop = self.loop
         write_json_atomic(self.paths.first_reward, {
-            "env_steps": loop["env_steps"], "episode": loop["episode"] + 1, "reward": reward,
-            "warmup": warmup, **info})
+            **info, "env_steps": loop["env_steps"], "episode": loop["episode"] + 1,
+            "reward": reward, "warmup": warmup})
         self._first_reward_seen = True
 
     def _agent_step(self) -> None:
@@ -225,7 +247,8 @@ class Trainer:
         loop["env_steps"] += c.action_repeat
         loop["episode_return"] += float(time_step.reward)
         loop["episode_length"] += self.env.last_control_steps()
-        if not self._first_reward_seen and abs(time_step.reward) > 0:
+        # As the replay stores it: a float64 reward that rounds to 0 is no reward to the learner.
+        if not self._first_reward_seen and np.float32(time_step.reward) != 0:
             self._record_first_reward(float(time_step.reward), warmup, info)
         self._accumulate(info)
         if loop["env_steps"] >= c.warmup_steps:
@@ -267,6 +290,7 @@ class Trainer:
         """The updates deferred while the block was collected, each agent step's in turn: the
         updates and resets of the interleaved schedule in its order, drawn from the whole block."""
         loop, repeat = self.loop, self.config.action_repeat
+        self._block_ended = True
         while loop["deferred_steps"]:
             self._update(loop["env_steps"] - (loop["deferred_steps"] - 1) * repeat)
             loop["deferred_steps"] -= 1

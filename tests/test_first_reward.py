@@ -67,18 +67,26 @@ def test_the_first_reward_is_recorded_once_with_pi_e_and_survives_resume(tmp_pat
     assert record["beta_t"] == 1.0 and 0 <= record["pi_e_rank"] < 32
     assert 0 <= record["pi_e_entropy"] <= math.log(32)
 
-    # As after a kill -9 between the reward and the next checkpoint: the rerun resumes before
-    # the reward, replays it, leaves the file alone and ends bitwise where it ended before.
-    before = os.stat(paths.first_reward)
+    # As after a kill -9 between the reward and the next checkpoint, or a resume on other threads
+    # that went another way: resumed from before the reward, the rerun drops the record of the
+    # discarded history, records the reward of its own and ends bitwise where it ended before.
     expected, _ = CheckpointStore(paths.checkpoints, read_only=True).restore(1200)
     for step in (800, 1200):
         shutil.rmtree(os.path.join(paths.checkpoints, str(step)))
     os.remove(paths.done)
+    with open(paths.first_reward, "w") as f:
+        json.dump({**record, "env_steps": 1000, "reward": 0.5}, f)  # another history's
+    train(workdir, 1200)
+    assert json.load(open(paths.first_reward)) == record
+    assert_same(expected, CheckpointStore(paths.checkpoints, read_only=True).restore(1200)[0])
+
+    # Resumed from after the reward, the run leaves the record alone.
+    before = os.stat(paths.first_reward)
+    shutil.rmtree(os.path.join(paths.checkpoints, "1200"))
+    os.remove(paths.done)
     train(workdir, 1200)
     after = os.stat(paths.first_reward)
     assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
-    assert json.load(open(paths.first_reward)) == record
-    assert_same(expected, CheckpointStore(paths.checkpoints, read_only=True).restore(1200)[0])
 
 
 def test_a_reward_in_warm_up_is_recorded_without_diagnostics(tmp_path):

@@ -10,7 +10,7 @@ import torch
 
 from conftest import assert_same
 from gac_dmc import train
-from gac_dmc.checkpointing import CheckpointStore
+from gac_dmc.checkpointing import CheckpointStore, IncompatibleCheckpoint
 from gac_dmc.config import base_config, validate
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths, prepare_workdir
@@ -26,7 +26,7 @@ def _keep_torch_threads():
     torch.set_num_threads(threads)
 
 
-def trainer(workdir: str, schedule: str = "blocks") -> train.Trainer:
+def trainer(workdir: str, schedule: str = "blocks", **fields: float) -> train.Trainer:
     """A tiny walker-walk GAC trainer, with a reset every 400 env steps to be replayed in order."""
     c = base_config("walker-walk")
     c.agent.hidden_dims, c.agent.bf16, c.batch_size = (32, 32), False, 32
@@ -35,6 +35,7 @@ def trainer(workdir: str, schedule: str = "blocks") -> train.Trainer:
     if schedule == "blocks":
         c.update_block_steps = 300
     c.eval_interval = c.checkpoint_interval = 400
+    c.update(fields)
     c.keep_checkpoints, c.num_threads, c.log_to_console = 10, 1, False
     validate(c)
     paths, lock = prepare_workdir(c, workdir, allow_config_change=True)
@@ -97,3 +98,29 @@ def test_a_run_stopped_mid_block_resumes_bit_identically(tmp_path, monkeypatch):
     tree, rows = _final(workdir)
     assert_same(expected_tree, tree)
     assert rows == expected_rows and [r["step"] for r in rows] == [1000]
+
+
+def test_a_checkpoint_inside_a_block_refuses_the_interleaved_schedule(tmp_path, monkeypatch):
+    workdir = str(tmp_path / "run")
+    monkeypatch.setattr(train, "kill_at", _stop_at(600))
+    assert trainer(workdir).run() == 128 + signal.SIGTERM
+    monkeypatch.undo()
+    with pytest.raises(IncompatibleCheckpoint, match="inside an update block"):
+        trainer(workdir, "interleaved").run()
+
+
+def test_the_eta_is_given_whole_blocks_not_episodes_without_updates(tmp_path):
+    """Blocks of 1000 env steps after 200 of warm-up end at 1200 and 2200; episodes at 1000 and
+    2000. The first update-phase episode holds no update, so it is timed with the next one."""
+    records = {}
+    for schedule in ("blocks", "interleaved"):
+        block = {"update_block_steps": 1000} if schedule == "blocks" else {}
+        t = trainer(str(tmp_path / schedule), schedule, num_env_steps=2400, reset_interval=0,
+                    updates_per_env_step=0.5, **block)
+        calls, record = [], t.remaining.record
+        t.remaining.record = lambda end, steps, seconds: (calls.append((end, steps)),
+                                                          record(end, steps, seconds))
+        assert t.run() == 0
+        records[schedule] = calls
+    assert records["blocks"] == [(2000, 2000)]
+    assert records["interleaved"] == [(1000, 1000), (2000, 1000)]
