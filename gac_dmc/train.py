@@ -91,8 +91,8 @@ class Trainer:
         self.remaining = RemainingTime(config.warmup_steps, config.num_env_steps)
         self._eta_pending: tuple[int, float] = (0, 0.0)  # env steps and seconds not yet recorded
         self._block_ended = False
-        # The file's existence is the whole state, kept out of checkpoints: a run resumed from
-        # before the reward replays the same steps (bit-identical on CPU) and leaves it alone.
+        # The file is the whole state, kept out of checkpoints: `restore` drops one recorded
+        # after the step it resumes from, and the run records its own first reward again.
         self._first_reward_seen = os.path.exists(paths.first_reward)
         self._stop_signal: int | None = None
 
@@ -155,6 +155,7 @@ class Trainer:
             self._forget_first_reward_after(step)
             self._log(f"resumed from full checkpoint at env step {step}")
             return step
+        self._forget_first_reward_after(0)
         return 0
 
     def _forget_first_reward_after(self, step: int) -> None:
