@@ -66,6 +66,16 @@ class ReplayBuffer:
                      next_obs=self._data["next_obs"][window], continues=continues)
         return batch
 
+    def recent_episodes(self, count: int) -> list[np.ndarray]:
+        """Slot indices of the last `count` complete episodes, oldest first, each in time order:
+        inspection of what training saw, without touching the sampling RNG."""
+        order = np.arange(self._index - self._size, self._index) % self.capacity
+        ends = np.flatnonzero(self._last[order])
+        # before the first end, an episode is complete only if the ring has not overwritten its start
+        starts = np.concatenate([[0 if self._size < self.capacity else -1], ends[:-1] + 1])
+        episodes = [order[s:e + 1] for s, e in zip(starts, ends) if s >= 0]
+        return episodes[-count:] if count > 0 else []
+
     def state(self) -> dict[str, Any]:
         """The filled part, the insert position and the sampling RNG."""
         return {"data": {k: a[:self._size] for k, a in self._data.items()},

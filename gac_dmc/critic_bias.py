@@ -1,0 +1,162 @@
+"""The critics against the returns that followed: `python -m gac_dmc.critic_bias --workdir=<run>`.
+
+From a full checkpoint (the newest, or --step), takes the replay's last --episodes complete training
+episodes and sets, at each of their agent steps, the online critics' Q(s, a) beside the discounted
+return that followed in that episode (past the episode's end, the critics' value of its last state
+under the deterministic policy, times its discount). Both are shown by position in the episode,
+with the share of the episodes' reward earned there: whether Q is right, too high or too low where
+the reward is, and where in an episode the reward comes at all. Rewards only: a soft critic's
+entropy bonus (alpha times the policy's entropy per step) is in Q and not in the return.
+Writes `<workdir>/plots/critic_bias_<step>.json` and prints the table.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from typing import Any
+
+import numpy as np
+from absl import app, flags, logging
+
+from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.workdir import RunPaths, write_json_atomic
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
+_STEP = flags.DEFINE_integer("step", None, "Full checkpoint (env step) to read; default: newest.")
+_EPISODES = flags.DEFINE_integer("episodes", 20, "Last complete training episodes to compare.")
+
+# Agent steps into an episode where the table's rows begin.
+ROW_STARTS = (0, 1, 10, 50, 200)
+
+
+def discounted_returns(reward: np.ndarray, gamma: float, tail: float) -> np.ndarray:
+    """G_t = sum_k gamma^k r_{t+k} over the rest of one episode, plus gamma^(T-t) * tail."""
+    returns = np.empty(len(reward), dtype=np.float64)
+    g = float(tail)
+    for t in range(len(reward) - 1, -1, -1):
+        g = float(reward[t]) + gamma * g
+        returns[t] = g
+    return returns
+
+
+def by_position(q: np.ndarray, returns: np.ndarray, reward: np.ndarray, position: np.ndarray
+                ) -> list[dict[str, Any]]:
+    """One row per ROW_STARTS range of positions: means of Q (over critics, and their min), of the
+    return, their difference, and the share of all reward earned there."""
+    rows, total = [], float(reward.sum())
+    bounds = (*ROW_STARTS, np.inf)
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        at = (position >= lo) & (position < hi)
+        if not at.any():
+            continue
+        mean_q, min_q, g = q[:, at].mean(0), q[:, at].min(0), returns[at]
+        rows.append({
+            "steps": f"{lo}" if hi == lo + 1 else (f"{lo}-{int(hi) - 1}" if hi < np.inf
+                                                   else f"{lo}-"),
+            "transitions": int(at.sum()),
+            "reward_share": float(reward[at].sum() / total) if total else 0.0,
+            "return": float(g.mean()),
+            "q_mean": float(mean_q.mean()),
+            "q_min": float(min_q.mean()),
+            "bias_mean": float((mean_q - g).mean()),
+            "bias_min": float((min_q - g).mean()),
+        })
+    return rows
+
+
+def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str, Any], str]:
+    """Reads one full checkpoint and compares; returns the report and the JSON's path."""
+    import torch
+    from ml_collections import ConfigDict
+
+    from gac_dmc.agents import make_agent
+    from gac_dmc.checkpointing import finalized_steps, restore_path
+    from gac_dmc.config import complete_saved
+    from gac_dmc.replay import ReplayBuffer
+
+    paths = RunPaths(os.path.abspath(workdir))
+    steps = finalized_steps(paths.checkpoints)
+    if not steps:
+        raise ValueError(f"{paths.checkpoints} holds no full checkpoint yet")
+    if step is None:
+        step = steps[-1]
+    elif step not in steps:
+        raise ValueError(f"no full checkpoint at step {step}; there are: "
+                         f"{', '.join(map(str, steps))}")
+    tree, meta = restore_path(os.path.join(paths.checkpoints, str(step)))
+    config = ConfigDict(complete_saved(meta["config"]))
+    agent = make_agent(config.agent, meta["obs_dim"], meta["act_dim"], device="cpu", seed=0)
+    agent.load_policy_state(tree["agent"])
+    replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
+    replay.load_state(tree["replay"])
+    chosen = replay.recent_episodes(episodes)
+    if not chosen:
+        raise ValueError(f"the replay at step {step} holds no complete episode yet")
+    data = {k: np.asarray(v) for k, v in tree["replay"]["data"].items()}
+
+    qs, returns, rewards, positions, episode_returns = [], [], [], [], []
+    with torch.no_grad():
+        for slots in chosen:
+            obs = agent.normalize(torch.as_tensor(data["obs"][slots]))
+            q = agent.critic(obs, torch.as_tensor(data["action"][slots])).double().numpy()
+            last_obs = data["next_obs"][slots[-1]]
+            last_action = torch.as_tensor(agent.act(last_obs, "eval")[0]).unsqueeze(0)
+            tail = agent.critic(agent.observe(last_obs, "eval"), last_action).double().mean()
+            reward = data["reward"][slots].astype(np.float64)
+            qs.append(q)
+            returns.append(discounted_returns(reward, config.agent.gamma,
+                                              float(data["discount"][slots[-1]]) * float(tail)))
+            rewards.append(reward)
+            positions.append(np.arange(len(slots)))
+            episode_returns.append(float(reward.sum()))
+    report = {
+        "task": config.task, "agent": config.agent.name, "step": step,
+        "episodes": len(chosen), "gamma": config.agent.gamma,
+        "episode_return_mean": float(np.mean(episode_returns)),
+        "rows": by_position(np.concatenate(qs, 1), np.concatenate(returns),
+                            np.concatenate(rewards), np.concatenate(positions)),
+    }
+    if "log_alpha" in tree["agent"]:
+        report["alpha"] = float(np.exp(np.asarray(tree["agent"]["log_alpha"])))
+    path = os.path.join(paths.root, "plots", f"critic_bias_{step}.json")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    write_json_atomic(path, report)
+    return report, path
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as a text table, one row per range of positions in the episode."""
+    alpha = f", alpha {report['alpha']:.3g}" if "alpha" in report else ""
+    lines = [f"{report['task']} {report['agent']} at {report['step']} env steps: last "
+             f"{report['episodes']} training episodes, mean return {report['episode_return_mean']:.3g}"
+             f", gamma {report['gamma']}{alpha}",
+             f"{'agent steps':>12} {'reward %':>9} {'return':>10} {'Q mean':>10} {'Q min':>10} "
+             f"{'Q mean - G':>11} {'Q min - G':>10}"]
+    for r in report["rows"]:
+        lines.append(f"{r['steps']:>12} {100 * r['reward_share']:>9.1f} {r['return']:>10.4g} "
+                     f"{r['q_mean']:>10.4g} {r['q_min']:>10.4g} {r['bias_mean']:>11.4g} "
+                     f"{r['bias_min']:>10.4g}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str]) -> None:
+    if len(argv) > 1:
+        sys.exit(f"gac_dmc.critic_bias: error: unexpected arguments {argv[1:]}; use --flag=value")
+    logging.set_verbosity(logging.WARNING)
+    from gac_dmc.checkpointing import CheckpointError
+
+    try:
+        if not _WORKDIR.value:
+            raise ValueError("pass --workdir=<run folder>")
+        if _EPISODES.value < 1:
+            raise ValueError(f"--episodes must be at least 1, got {_EPISODES.value}")
+        report, path = critic_bias(_WORKDIR.value, _STEP.value, _EPISODES.value)
+    except (ValueError, CheckpointError) as e:
+        sys.exit(f"gac_dmc.critic_bias: error: {e}")
+    print(format_report(report))
+    print(path)
+
+
+if __name__ == "__main__":
+    app.run(main, flags_parser=one_line_flags_parser("gac_dmc.critic_bias"))

@@ -1,0 +1,86 @@
+"""The critics against the returns that followed, from a full checkpoint of a tiny real run."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import HANG_GUARD_S, REPO
+from gac_dmc.critic_bias import by_position, discounted_returns
+from gac_dmc.replay import ReplayBuffer
+
+
+def test_discounted_returns_sum_the_rest_of_the_episode_and_the_tail():
+    reward = np.array([1.0, 0.0, 2.0])
+    g = discounted_returns(reward, 0.5, tail=8.0)
+    np.testing.assert_allclose(g, [1 + 0.25 * 2 + 0.125 * 8, 2 * 0.5 + 0.25 * 8, 2 + 0.5 * 8])
+
+
+def test_rows_split_by_position_and_share_the_reward():
+    position = np.array([0, 1, 2, 0, 1, 2])
+    reward = np.array([3.0, 1.0, 0.0, 3.0, 1.0, 0.0])
+    q = np.stack([np.arange(6.0), np.arange(6.0) + 2])  # two critics
+    returns = np.zeros(6)
+    rows = by_position(q, returns, reward, position)
+    assert [r["steps"] for r in rows] == ["0", "1-9"]
+    assert [r["transitions"] for r in rows] == [2, 4]
+    assert [r["reward_share"] for r in rows] == [0.75, 0.25]
+    assert rows[0]["q_mean"] == np.mean([1.0, 4.0]) and rows[0]["q_min"] == np.mean([0.0, 3.0])
+
+
+def _fill(replay: ReplayBuffer, episodes: int, length: int) -> None:
+    """Episodes whose transitions hold (episode, t) in their reward and action."""
+    for e in range(episodes):
+        for t in range(length):
+            replay.add(np.zeros(2), np.array([t]), float(e), 1.0, np.zeros(2), t == length - 1)
+
+
+def test_recent_episodes_are_complete_and_in_time_order():
+    replay = ReplayBuffer(capacity=8, obs_dim=2, act_dim=1, seed=0)
+    _fill(replay, episodes=2, length=3)  # not wrapped: both episodes complete
+    assert [replay._data["reward"][s].tolist() for s in replay.recent_episodes(5)] == [
+        [0, 0, 0], [1, 1, 1]]
+    _fill(replay, episodes=2, length=3)  # wrapped: the first episodes' 4 oldest slots are gone
+    episodes = replay.recent_episodes(5)  # so the older second episode, 2 of 3 left, is not one
+    assert [replay._data["reward"][s].tolist() for s in episodes] == [[0, 0, 0], [1, 1, 1]]
+    assert all(replay._data["action"][s, 0].tolist() == [0, 1, 2] for s in episodes)
+    assert len(replay.recent_episodes(1)) == 1 and replay.recent_episodes(0) == []
+
+
+def _critic_bias(*flags):
+    return subprocess.run([sys.executable, "-m", "gac_dmc.critic_bias", *flags],
+                          capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+
+
+@pytest.mark.slow
+def test_critic_bias_of_the_newest_full_checkpoint(tiny_run, tmp_path):
+    workdir = str(tmp_path / "run")
+    shutil.copytree(tiny_run, workdir)
+    proc = _critic_bias(f"--workdir={workdir}")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lines = proc.stdout.strip().splitlines()
+    assert lines[0].startswith("walker-walk gac at 1200 env steps: last 1 training episodes")
+    path = os.path.join(workdir, "plots", "critic_bias_1200.json")
+    assert lines[-1] == path
+    with open(path) as f:
+        report = json.load(f)
+    assert report["episodes"] == 1 and report["gamma"] == 0.99 and report["alpha"] > 0
+    assert [r["steps"] for r in report["rows"]] == ["0", "1-9", "10-49", "50-199", "200-"]
+    assert sum(r["transitions"] for r in report["rows"]) == 500  # walker: 1000 env steps
+    assert sum(r["reward_share"] for r in report["rows"]) == pytest.approx(1.0)
+    for r in report["rows"]:
+        assert r["bias_mean"] == pytest.approx(r["q_mean"] - r["return"])
+        assert r["q_min"] <= r["q_mean"]
+    assert len(lines) == 2 + len(report["rows"]) + 1
+
+
+@pytest.mark.slow
+def test_critic_bias_names_the_checkpoints_there_are(tiny_run):
+    proc = _critic_bias(f"--workdir={tiny_run}", "--step=400")
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == [
+        "gac_dmc.critic_bias: error: no full checkpoint at step 400; there are: 800, 1200"]
