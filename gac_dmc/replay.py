@@ -76,6 +76,17 @@ class ReplayBuffer:
         episodes = [order[s:e + 1] for s, e in zip(starts, ends) if s >= 0]
         return episodes[-count:] if count > 0 else []
 
+    def first_reward(self) -> tuple[int, int, float] | None:
+        """Of the oldest held transition with a non-zero reward: how many held transitions and
+        episode ends come before it, and its reward; None where no held transition has one."""
+        order = np.arange(self._index - self._size, self._index) % self.capacity
+        rewards = self._data["reward"][order]
+        rewarded = np.flatnonzero(rewards)
+        if not rewarded.size:
+            return None
+        i = int(rewarded[0])
+        return i, int(self._last[order[:i]].sum()), float(rewards[i])
+
     def state(self) -> dict[str, Any]:
         """The filled part, the insert position and the sampling RNG."""
         return {"data": {k: a[:self._size] for k, a in self._data.items()},

@@ -153,6 +153,7 @@ class Trainer:
                     f"full checkpoint {step} was saved inside an update block, with updates "
                     "still owed; resume it with --config.update_schedule=blocks")
             self._forget_first_reward_after(step)
+            self._first_reward_from_replay()
             self._log(f"resumed from full checkpoint at env step {step}")
             return step
         self._forget_first_reward_after(0)
@@ -169,6 +170,26 @@ class Trainer:
         if later:
             os.unlink(path)
             self._first_reward_seen = False
+
+    def _first_reward_from_replay(self) -> None:
+        """A restored history with a reward and no record of it (a run from before records were
+        kept, or whose record was deleted) gets its record from the replay, which still holds the
+        start of the run unless the ring has overwritten it; without pi_E's state then."""
+        c = self.config
+        found = None if self._first_reward_seen else self.replay.first_reward()
+        if found is None:
+            return
+        self._first_reward_seen = True
+        held, episodes_before, reward = found
+        overwritten = self.loop["env_steps"] // c.action_repeat - len(self.replay)
+        if overwritten:
+            self._log("the first reward came before the oldest transition in the replay: "
+                      "no first-reward record for this run")
+            return
+        write_json_atomic(self.paths.first_reward, {
+            "env_steps": (held + 1) * c.action_repeat, "episode": episodes_before + 1,
+            "reward": reward, "warmup": held * c.action_repeat < c.warmup_steps,
+            "from_replay": True})
 
     # ---- loop ----------------------------------------------------------------------------------
     def _log(self, message: str) -> None:

@@ -11,7 +11,6 @@ import pytest
 
 from conftest import HANG_GUARD_S, REPO
 from gac_dmc.critic_bias import by_position, discounted_returns
-from gac_dmc.replay import ReplayBuffer
 
 
 def test_discounted_returns_sum_the_rest_of_the_episode_and_the_tail():
@@ -30,25 +29,6 @@ def test_rows_split_by_position_and_share_the_reward():
     assert [r["transitions"] for r in rows] == [2, 4]
     assert [r["reward_share"] for r in rows] == [0.75, 0.25]
     assert rows[0]["q_mean"] == np.mean([1.0, 4.0]) and rows[0]["q_min"] == np.mean([0.0, 3.0])
-
-
-def _fill(replay: ReplayBuffer, episodes: int, length: int) -> None:
-    """Episodes whose transitions hold (episode, t) in their reward and action."""
-    for e in range(episodes):
-        for t in range(length):
-            replay.add(np.zeros(2), np.array([t]), float(e), 1.0, np.zeros(2), t == length - 1)
-
-
-def test_recent_episodes_are_complete_and_in_time_order():
-    replay = ReplayBuffer(capacity=8, obs_dim=2, act_dim=1, seed=0)
-    _fill(replay, episodes=2, length=3)  # not wrapped: both episodes complete
-    assert [replay._data["reward"][s].tolist() for s in replay.recent_episodes(5)] == [
-        [0, 0, 0], [1, 1, 1]]
-    _fill(replay, episodes=2, length=3)  # wrapped: the first episodes' 4 oldest slots are gone
-    episodes = replay.recent_episodes(5)  # so the older second episode, 2 of 3 left, is not one
-    assert [replay._data["reward"][s].tolist() for s in episodes] == [[0, 0, 0], [1, 1, 1]]
-    assert all(replay._data["action"][s, 0].tolist() == [0, 1, 2] for s in episodes)
-    assert len(replay.recent_episodes(1)) == 1 and replay.recent_episodes(0) == []
 
 
 def _critic_bias(*flags):
@@ -84,3 +64,4 @@ def test_critic_bias_names_the_checkpoints_there_are(tiny_run):
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "gac_dmc.critic_bias: error: no full checkpoint at step 400; there are: 800, 1200"]
+

@@ -88,6 +88,16 @@ def test_the_first_reward_is_recorded_once_with_pi_e_and_survives_resume(tmp_pat
     after = os.stat(paths.first_reward)
     assert (after.st_ino, after.st_mtime_ns) == (before.st_ino, before.st_mtime_ns)
 
+    # A history restored with its reward and no record (a run from before records were kept)
+    # gets the record from the replay, without pi_E's state.
+    os.remove(paths.first_reward)
+    shutil.rmtree(os.path.join(paths.checkpoints, "1200"))
+    os.remove(paths.done)
+    train(workdir, 1200)
+    assert json.load(open(paths.first_reward)) == {
+        "env_steps": 678, "episode": 1, "reward": record["reward"], "warmup": False,
+        "from_replay": True}
+
 
 def test_a_reward_in_warm_up_is_recorded_without_diagnostics(tmp_path):
     paths = train(str(tmp_path / "run"), 240, agent="sac", seed=2)

@@ -33,3 +33,29 @@ def test_state_round_trip_samples_identically():
 def test_a_million_humanoid_transitions_fit_in_0_7_gb():
     buffer = ReplayBuffer(capacity=1_000_000, obs_dim=67, act_dim=21, seed=0)
     assert buffer.nbytes <= 0.7e9
+
+
+def fill_episodes(replay: ReplayBuffer, episodes: int, length: int) -> None:
+    """Episodes whose transitions hold (episode, t) in their reward and action."""
+    for e in range(episodes):
+        for t in range(length):
+            replay.add(np.zeros(2), np.array([t]), float(e), 1.0, np.zeros(2), t == length - 1)
+
+
+def test_recent_episodes_are_complete_and_in_time_order():
+    replay = ReplayBuffer(capacity=8, obs_dim=2, act_dim=1, seed=0)
+    fill_episodes(replay, episodes=2, length=3)  # not wrapped: both episodes complete
+    assert [replay._data["reward"][s].tolist() for s in replay.recent_episodes(5)] == [
+        [0, 0, 0], [1, 1, 1]]
+    fill_episodes(replay, episodes=2, length=3)  # wrapped: the first episodes' 4 oldest slots are gone
+    episodes = replay.recent_episodes(5)  # so the older second episode, 2 of 3 left, is not one
+    assert [replay._data["reward"][s].tolist() for s in episodes] == [[0, 0, 0], [1, 1, 1]]
+    assert all(replay._data["action"][s, 0].tolist() == [0, 1, 2] for s in episodes)
+    assert len(replay.recent_episodes(1)) == 1 and replay.recent_episodes(0) == []
+
+def test_first_reward_is_the_oldest_held_rewarded_transition():
+    replay = ReplayBuffer(capacity=4, obs_dim=2, act_dim=1, seed=0)
+    assert replay.first_reward() is None
+    for reward, last in [(0.0, False), (0.0, True), (0.0, False), (0.5, False), (2.0, True)]:
+        replay.add(np.zeros(2), np.zeros(1), reward, 1.0, np.zeros(2), last)
+    assert replay.first_reward() == (2, 1, 0.5)  # the ring dropped the first transition
