@@ -23,7 +23,8 @@ from gac_dmc import results
 from gac_dmc.cli import parse_seeds
 from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.metrics import RowsError
-from learning_table import anchor_comparison, differences, read_anchors, table
+from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
+                            table)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -194,6 +195,9 @@ def main(argv: list[str]) -> None:
             run_grid()
         rows = results.select(results.read(_RESULTS.value), benchmark=_BENCHMARK.value,
                               seed=parse_seeds(_SEEDS.value))
+        first_rewards = results.select(
+            results.read(_FIRST_REWARD.value, results.FIRST_REWARD_COLUMNS, results.RUN_KEY),
+            benchmark=_BENCHMARK.value, seed=parse_seeds(_SEEDS.value))
     except (results.ResultsError, ConfigError, RowsError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
     steps, tasks, agents = _ENV_STEPS.value, _TASKS.value, _AGENTS.value
@@ -207,6 +211,11 @@ def main(argv: list[str]) -> None:
     if {"gac", "sac"} <= set(agents):
         print("\nGreedy minus plain exploration on the same config, with 95% Welch intervals:\n")
         print(differences(rows, tasks, [(("gac", variant()), ("sac", variant()))], steps))
+    first = first_reward_table(first_rewards, tasks, agents, variant())
+    if first:
+        print("\nFirst non-zero training reward (env steps, and pi_E at that action; warm-up acts "
+              "without pi_E):\n")
+        print(first)
     if _VERSUS.value:
         print(f"\nEach agent minus itself in variant {_VERSUS.value!r}, with 95% Welch "
               "intervals:\n")

@@ -139,3 +139,33 @@ def table(rows: Rows, tasks: list[str], agents: list[str], variant: str, env_ste
                   for m in task_means.values()]
         lines.append("| " + " | ".join(cells + ["-"] * len(sources)) + " |")
     return "\n".join(lines)
+
+
+def first_reward_table(rows: Rows, tasks: list[str], agents: list[str], variant: str) -> str:
+    """Markdown: per task and agent, when each seed's training first saw a non-zero reward and
+    how pi_E explored at that action; empty where no run of the selection has a record."""
+    seeds = sorted({r["seed"] for r in rows})
+    lines = []
+    for task in tasks:
+        for agent in agents:
+            found = {r["seed"]: r for r in rows
+                     if (r["task"], r["agent"], r["variant"]) == (task, agent, variant)}
+            if not found:
+                continue
+            cells = [task, agent]
+            for seed in seeds:
+                r = found.get(seed)
+                if r is None:
+                    cells.append("-")
+                    continue
+                how = "warm-up" if r["warmup"] else (
+                    f"beta_t {r['beta_t']:g}, pi_E entropy {r['pi_e_entropy']:.2f}, rank "
+                    f"{r['pi_e_rank']:.0f}" if r["pi_e_entropy"] is not None else "after warm-up")
+                cells.append(f"{r['env_steps']} (episode {r['episode']}, {how})")
+            steps = [r["env_steps"] for r in found.values()]
+            cells.append(f"{np.median(steps):.0f}")
+            lines.append("| " + " | ".join(cells) + " |")
+    if not lines:
+        return ""
+    head = ["task", "agent", *[f"seed {s}" for s in seeds], "median env steps"]
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *lines])
