@@ -1,7 +1,13 @@
 """The sweep's record of Slurm jobs, without a cluster (tests/test_slurm.py runs one)."""
 
+import fcntl
+import os
+import subprocess
+import sys
+
 import pytest
 
+from conftest import HANG_GUARD_S, REPO
 from gac_dmc import slurm_queue
 
 
@@ -13,6 +19,28 @@ def test_records_merge_and_a_resubmission_replaces_the_old_job(tmp_path):
     with slurm_queue.submission_lock(folder):
         slurm_queue.record_jobs(folder, {"/r/b": "9_0"})
     assert slurm_queue.recorded_jobs(folder) == {"/r/a": "7_0", "/r/b": "9_0"}
+
+
+def test_a_second_sweep_waits_for_the_first_to_record_its_jobs(tmp_path):
+    folder = str(tmp_path / ".submitit")
+    holder = subprocess.Popen(  # the first sweep, between reading the queue and recording
+        [sys.executable, "-c", "import sys\nfrom gac_dmc import slurm_queue\n"
+         f"with slurm_queue.submission_lock({folder!r}):\n"
+         "    print('held', flush=True)\n    sys.stdin.readline()\n"
+         f"    slurm_queue.record_jobs({folder!r}, {{'/r/a': '7_0'}})\n"],
+        cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline() == "held\n"
+        with open(os.path.join(folder, slurm_queue.JOBS_FILE + ".lock"), "a") as lock:
+            with pytest.raises(BlockingIOError):
+                fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        holder.stdin.write("\n")
+        holder.stdin.flush()
+        with slurm_queue.submission_lock(folder):  # granted once the first has recorded
+            assert slurm_queue.recorded_jobs(folder) == {"/r/a": "7_0"}
+    finally:
+        holder.stdin.close()
+        assert holder.wait(timeout=HANG_GUARD_S) == 0
 
 
 def test_runs_never_submitted_need_no_queue(tmp_path, monkeypatch):
