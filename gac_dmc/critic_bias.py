@@ -3,7 +3,8 @@
 From a full checkpoint (the newest, or --step), takes the replay's last --episodes complete training
 episodes and sets, at each of their agent steps, the online critics' Q(s, a) beside the discounted
 return that followed in that episode (past the episode's end, the critics' value of its last state
-under the deterministic policy, times its discount). Both are shown by position in the episode,
+under the deterministic policy, times its discount; the column of the critics' mean bootstraps
+with their mean, that of their min with their min). Both are shown by position in the episode,
 with the share of the episodes' reward earned there: whether Q is right, too high or too low where
 the reward is, and where in an episode the reward comes at all. Rewards only: a soft critic's
 entropy bonus (alpha times the policy's entropy per step) is in Q and not in the return.
@@ -40,17 +41,18 @@ def discounted_returns(reward: np.ndarray, gamma: float, tail: float) -> np.ndar
     return returns
 
 
-def by_position(q: np.ndarray, returns: np.ndarray, reward: np.ndarray, position: np.ndarray
-                ) -> list[dict[str, Any]]:
+def by_position(q: np.ndarray, returns: np.ndarray, returns_min: np.ndarray, reward: np.ndarray,
+                position: np.ndarray) -> list[dict[str, Any]]:
     """One row per ROW_STARTS range of positions: means of Q (over critics, and their min), of the
-    return, their difference, and the share of all reward earned there."""
+    returns (tail bootstrapped with the mean, and with the min), their differences, and the share
+    of all reward earned there."""
     rows, total = [], float(reward.sum())
     bounds = (*ROW_STARTS, np.inf)
     for lo, hi in zip(bounds[:-1], bounds[1:]):
         at = (position >= lo) & (position < hi)
         if not at.any():
             continue
-        mean_q, min_q, g = q[:, at].mean(0), q[:, at].min(0), returns[at]
+        mean_q, min_q, g, g_min = q[:, at].mean(0), q[:, at].min(0), returns[at], returns_min[at]
         rows.append({
             "steps": f"{lo}" if hi == lo + 1 else (f"{lo}-{int(hi) - 1}" if hi < np.inf
                                                    else f"{lo}-"),
@@ -60,7 +62,7 @@ def by_position(q: np.ndarray, returns: np.ndarray, reward: np.ndarray, position
             "q_mean": float(mean_q.mean()),
             "q_min": float(min_q.mean()),
             "bias_mean": float((mean_q - g).mean()),
-            "bias_min": float((min_q - g).mean()),
+            "bias_min": float((min_q - g_min).mean()),
         })
     return rows
 
@@ -75,6 +77,8 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
     from gac_dmc.config import complete_saved
     from gac_dmc.replay import ReplayBuffer
 
+    if not os.path.isdir(workdir):
+        raise ValueError(f"no run folder at {workdir}")
     paths = RunPaths(os.path.abspath(workdir))
     steps = finalized_steps(paths.checkpoints)
     if not steps:
@@ -90,32 +94,40 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
     agent.load_policy_state(tree["agent"])
     replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
     replay.load_state(tree["replay"])
-    chosen = replay.recent_episodes(episodes)
+    chosen = replay.recent_episodes(episodes + 1)
+    if "last" not in tree["replay"] and not tree["loop"].get("needs_reset", True):
+        chosen = chosen[:-1]  # saved before episode ends were stored: the newest is unfinished
+    chosen = chosen[-episodes:]
     if not chosen:
         raise ValueError(f"the replay at step {step} holds no complete episode yet")
     data = {k: np.asarray(v) for k, v in tree["replay"]["data"].items()}
 
-    qs, returns, rewards, positions, episode_returns = [], [], [], [], []
+    def task_q(obs: torch.Tensor, action: torch.Tensor) -> np.ndarray:
+        return agent.task_q(agent.critic(obs, action)).double().numpy()
+
+    qs, returns, returns_min, rewards, positions, episode_returns = [], [], [], [], [], []
+    gamma = config.agent.gamma
     with torch.no_grad():
         for slots in chosen:
-            obs = agent.normalize(torch.as_tensor(data["obs"][slots]))
-            q = agent.critic(obs, torch.as_tensor(data["action"][slots])).double().numpy()
+            qs.append(task_q(agent.normalize(torch.as_tensor(data["obs"][slots])),
+                             torch.as_tensor(data["action"][slots])))
             last_obs = data["next_obs"][slots[-1]]
             last_action = torch.as_tensor(agent.act(last_obs, "eval")[0]).unsqueeze(0)
-            tail = agent.critic(agent.observe(last_obs, "eval"), last_action).double().mean()
+            tail = task_q(agent.observe(last_obs, "eval"), last_action)[:, 0]
+            tail *= float(data["discount"][slots[-1]])
             reward = data["reward"][slots].astype(np.float64)
-            qs.append(q)
-            returns.append(discounted_returns(reward, config.agent.gamma,
-                                              float(data["discount"][slots[-1]]) * float(tail)))
+            returns.append(discounted_returns(reward, gamma, float(tail.mean())))
+            returns_min.append(discounted_returns(reward, gamma, float(tail.min())))
             rewards.append(reward)
             positions.append(np.arange(len(slots)))
             episode_returns.append(float(reward.sum()))
     report = {
         "task": config.task, "agent": config.agent.name, "step": step,
-        "episodes": len(chosen), "gamma": config.agent.gamma,
+        "episodes": len(chosen), "gamma": gamma,
         "episode_return_mean": float(np.mean(episode_returns)),
         "rows": by_position(np.concatenate(qs, 1), np.concatenate(returns),
-                            np.concatenate(rewards), np.concatenate(positions)),
+                            np.concatenate(returns_min), np.concatenate(rewards),
+                            np.concatenate(positions)),
     }
     if "log_alpha" in tree["agent"]:
         report["alpha"] = float(np.exp(np.asarray(tree["agent"]["log_alpha"])))
@@ -152,7 +164,7 @@ def main(argv: list[str]) -> None:
         if _EPISODES.value < 1:
             raise ValueError(f"--episodes must be at least 1, got {_EPISODES.value}")
         report, path = critic_bias(_WORKDIR.value, _STEP.value, _EPISODES.value)
-    except (ValueError, CheckpointError) as e:
+    except (ValueError, OSError, CheckpointError) as e:
         sys.exit(f"gac_dmc.critic_bias: error: {e}")
     print(format_report(report))
     print(path)

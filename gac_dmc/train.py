@@ -176,15 +176,16 @@ class Trainer:
         kept, or whose record was deleted) gets its record from the replay, which still holds the
         start of the run unless the ring has overwritten it; without pi_E's state then."""
         c = self.config
+        # Without a reward in the replay the run is taken not to have seen one: only a run from
+        # before records were kept, whose rewards the ring has all overwritten, is then wrong.
         found = None if self._first_reward_seen else self.replay.first_reward()
         if found is None:
             return
         self._first_reward_seen = True
         held, episodes_before, reward = found
-        overwritten = self.loop["env_steps"] // c.action_repeat - len(self.replay)
-        if overwritten:
-            self._log("the first reward came before the oldest transition in the replay: "
-                      "no first-reward record for this run")
+        if self.loop["env_steps"] // c.action_repeat > len(self.replay):
+            self._log("the replay holds a reward but no longer the start of the run: no "
+                      "first-reward record")
             return
         write_json_atomic(self.paths.first_reward, {
             "env_steps": (held + 1) * c.action_repeat, "episode": episodes_before + 1,

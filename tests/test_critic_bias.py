@@ -23,12 +23,32 @@ def test_rows_split_by_position_and_share_the_reward():
     position = np.array([0, 1, 2, 0, 1, 2])
     reward = np.array([3.0, 1.0, 0.0, 3.0, 1.0, 0.0])
     q = np.stack([np.arange(6.0), np.arange(6.0) + 2])  # two critics
-    returns = np.zeros(6)
-    rows = by_position(q, returns, reward, position)
+    returns, returns_min = np.zeros(6), np.full(6, -1.0)
+    rows = by_position(q, returns, returns_min, reward, position)
     assert [r["steps"] for r in rows] == ["0", "1-9"]
     assert [r["transitions"] for r in rows] == [2, 4]
     assert [r["reward_share"] for r in rows] == [0.75, 0.25]
     assert rows[0]["q_mean"] == np.mean([1.0, 4.0]) and rows[0]["q_min"] == np.mean([0.0, 3.0])
+    assert rows[0]["bias_mean"] == 2.5 and rows[0]["bias_min"] == 1.5 + 1.0
+
+
+def test_rrs_heads_are_read_without_their_reward_shift():
+    import torch
+
+    from conftest import tiny
+    from gac_dmc.agents.rrs import RRS
+
+    agent = tiny(RRS, reward_shifts=(-0.5, 0.0, 0.5), gamma=0.99)
+    q = torch.zeros(6, 4)  # 3 heads of 2 critics
+    expected = torch.tensor([50.0, 50.0, 0.0, 0.0, -50.0, -50.0])[:, None].expand(6, 4)
+    torch.testing.assert_close(agent.task_q(q), expected)
+
+
+def test_critic_bias_without_a_run_folder_is_one_line(tmp_path):
+    proc = _critic_bias(f"--workdir={tmp_path / 'nothing'}")
+    assert proc.returncode != 0
+    assert proc.stderr.strip().splitlines() == [
+        f"gac_dmc.critic_bias: error: no run folder at {tmp_path / 'nothing'}"]
 
 
 def _critic_bias(*flags):

@@ -26,7 +26,8 @@ def _keep_torch_threads():
     torch.set_num_threads(threads)
 
 
-def train(workdir: str, num_env_steps: int, agent: str = "gac", seed: int = 3) -> RunPaths:
+def train(workdir: str, num_env_steps: int, agent: str = "gac", seed: int = 3,
+          replay_capacity: int = 1_000_000) -> RunPaths:
     """Trains (or resumes) a tiny reacher-easy run to num_env_steps, as the trainer's main does.
     Seed 3 of GAC first scores at env step 678, after the 200 of warm-up."""
     c = base_config("reacher-easy")
@@ -34,6 +35,7 @@ def train(workdir: str, num_env_steps: int, agent: str = "gac", seed: int = 3) -
     c.batch_size, c.warmup_steps, c.num_env_steps = 32, 200, num_env_steps
     c.eval_interval = c.checkpoint_interval = 400
     c.keep_checkpoints, c.num_threads, c.log_to_console = 10, 1, False
+    c.replay_capacity = replay_capacity
     validate(c)
     paths, lock = prepare_workdir(c, workdir, allow_config_change=True)
     try:
@@ -97,6 +99,16 @@ def test_the_first_reward_is_recorded_once_with_pi_e_and_survives_resume(tmp_pat
     assert json.load(open(paths.first_reward)) == {
         "env_steps": 678, "episode": 1, "reward": record["reward"], "warmup": False,
         "from_replay": True}
+
+
+def test_a_reward_only_an_overwritten_start_could_date_is_not_recorded(tmp_path):
+    workdir = str(tmp_path / "run")
+    paths = train(workdir, 800, replay_capacity=100)  # 400 transitions: the ring holds 300-399
+    assert 600 < json.load(open(paths.first_reward))["env_steps"] <= 800  # in what is held
+    os.remove(paths.first_reward)  # as a run from before records were kept
+    os.remove(paths.done)
+    train(workdir, 1200, replay_capacity=100)  # the replay's rewards may not be the first
+    assert not os.path.exists(paths.first_reward)
 
 
 def test_a_reward_in_warm_up_is_recorded_without_diagnostics(tmp_path):

@@ -35,23 +35,40 @@ def test_a_million_humanoid_transitions_fit_in_0_7_gb():
     assert buffer.nbytes <= 0.7e9
 
 
-def fill_episodes(replay: ReplayBuffer, episodes: int, length: int) -> None:
-    """Episodes whose transitions hold (episode, t) in their reward and action."""
-    for e in range(episodes):
+def fill_episodes(replay: ReplayBuffer, episodes: int, length: int, first: int = 0) -> None:
+    """Episodes first, first + 1, ... whose transitions hold the episode in their reward and
+    their step in the episode in their action."""
+    for e in range(first, first + episodes):
         for t in range(length):
             replay.add(np.zeros(2), np.array([t]), float(e), 1.0, np.zeros(2), t == length - 1)
+
+
+def rewards_of(replay: ReplayBuffer, episodes: list) -> list:
+    return [replay._data["reward"][s].tolist() for s in episodes]
 
 
 def test_recent_episodes_are_complete_and_in_time_order():
     replay = ReplayBuffer(capacity=8, obs_dim=2, act_dim=1, seed=0)
     fill_episodes(replay, episodes=2, length=3)  # not wrapped: both episodes complete
-    assert [replay._data["reward"][s].tolist() for s in replay.recent_episodes(5)] == [
-        [0, 0, 0], [1, 1, 1]]
-    fill_episodes(replay, episodes=2, length=3)  # wrapped: the first episodes' 4 oldest slots are gone
-    episodes = replay.recent_episodes(5)  # so the older second episode, 2 of 3 left, is not one
-    assert [replay._data["reward"][s].tolist() for s in episodes] == [[0, 0, 0], [1, 1, 1]]
+    assert rewards_of(replay, replay.recent_episodes(5)) == [[0, 0, 0], [1, 1, 1]]
+    fill_episodes(replay, episodes=2, length=3, first=2)  # wrapped: 4 oldest slots overwritten
+    episodes = replay.recent_episodes(5)  # so episode 1, with 2 of 3 left, is not one
+    assert rewards_of(replay, episodes) == [[2, 2, 2], [3, 3, 3]]
     assert all(replay._data["action"][s, 0].tolist() == [0, 1, 2] for s in episodes)
-    assert len(replay.recent_episodes(1)) == 1 and replay.recent_episodes(0) == []
+    assert rewards_of(replay, replay.recent_episodes(1)) == [[3, 3, 3]]
+    assert replay.recent_episodes(0) == []
+
+
+def test_a_full_ring_keeps_the_episodes_that_straddle_its_end():
+    replay = ReplayBuffer(capacity=6, obs_dim=2, act_dim=1, seed=0)
+    fill_episodes(replay, episodes=2, length=3)  # exactly full, the ring not yet wrapped
+    assert rewards_of(replay, replay.recent_episodes(5)) == [[1, 1, 1]]  # the oldest unprovable
+    fill_episodes(replay, episodes=1, length=4, first=2)  # slots 0-3: episode 2 straddles nothing
+    fill_episodes(replay, episodes=1, length=3, first=3)  # slots 4, 5, 0: across the ring's end
+    episodes = replay.recent_episodes(5)
+    assert rewards_of(replay, episodes) == [[3, 3, 3]]
+    assert episodes[0].tolist() == [4, 5, 0]
+
 
 def test_first_reward_is_the_oldest_held_rewarded_transition():
     replay = ReplayBuffer(capacity=4, obs_dim=2, act_dim=1, seed=0)

@@ -134,6 +134,11 @@ class ActorCritic:
     def on_episode_end(self, env_steps: int) -> None:
         """Called by the trainer when a training episode ends; most agents need nothing here."""
 
+    def task_q(self, q: torch.Tensor) -> torch.Tensor:
+        """The critics' values [num_critics, B] as estimates of the task's own discounted return
+        (for inspection); most agents' critics learn exactly that."""
+        return q
+
     # ---- state -----------------------------------------------------------------------------
     def policy_state(self) -> dict[str, Any]:
         """What acting and Q inspection need: actor and online critics."""

@@ -41,6 +41,11 @@ class RRS(TD3):
                   + self.gamma * discount * head_q.min(1).values)
         return target[:, None, :].expand_as(head_q).reshape(next_q.shape)
 
+    def task_q(self, q):
+        # Head k learns the return of r + b_k: the task's return plus b_k / (1 - gamma).
+        shift = self.reward_shifts[:, None, None] / (1.0 - self.gamma)
+        return (self.heads(q) - shift).reshape(q.shape)
+
     def actor_q(self, q):
         return self.heads(q)[self.head, 0]
 
