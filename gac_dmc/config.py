@@ -9,7 +9,7 @@ import ml_collections
 
 from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, readers
 from gac_dmc.agents.base import TARGET_INITS, WARMUP_ACTIONS
-from gac_dmc.agents.gac import Q_CHOICES
+from gac_dmc.agents.gac import PI_E_FROM, Q_CHOICES
 from gac_dmc.agents.sac import TEMPERATURE_LOSSES, UPDATE_ORDERS
 from gac_dmc.networks import INITS, LOG_STD_SQUASHES
 
@@ -125,6 +125,10 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     # step | min | mean); greedy=False draws a candidate uniformly (no re-weighting by Q).
     a.q_choice = "max"
     a.greedy = True
+    # warmup: pi_E explores from the end of warm-up (the paper's). reward: GAC explores as SAC
+    # does until an update has trained the critics on a non-zero reward, then pi_E starts, with
+    # beta_t's epochs counted from there.
+    a.pi_e_from = "warmup"
     # OAC's optimistic exploration: Q_UB = mean Q + beta_ub * |Q1 - Q2| / 2, mean shifted by
     # Mahalanobis length sqrt(2 * delta).
     a.beta_ub = 4.66
@@ -253,7 +257,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
                  "exploration_noise", "weight_decay"):
         if config.agent[name] < 0:
             raise ConfigError(f"config.agent.{name} must be >= 0, got {config.agent[name]}")
-    for name, choices in (("q_choice", Q_CHOICES), ("warmup_actions", WARMUP_ACTIONS),
+    for name, choices in (("q_choice", Q_CHOICES), ("pi_e_from", PI_E_FROM),
+                          ("warmup_actions", WARMUP_ACTIONS),
                           ("init", INITS), ("target_init", TARGET_INITS),
                           ("log_std_squash", LOG_STD_SQUASHES),
                           ("update_order", UPDATE_ORDERS), ("temperature_loss", TEMPERATURE_LOSSES)):

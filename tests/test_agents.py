@@ -64,6 +64,31 @@ def test_beta_t_schedule_counts_epochs_after_warmup():
     assert beta_t(0.01, 2000, 1000) == pytest.approx(0.03)
 
 
+def test_pi_e_from_reward_explores_as_sac_until_the_critics_train_on_a_reward():
+    rng = np.random.default_rng(3)
+    gac, sac = tiny(GAC, pi_e_from="reward"), tiny(SAC)
+    obs = np.ones(OBS, np.float32)
+    unpaid = batch(rng)
+    unpaid["reward"][:] = 0
+    for agent in (gac, sac):
+        agent.update(unpaid)
+    gac_action, info = gac.act(obs, "explore", 4000)
+    assert info == {} and np.array_equal(gac_action, sac.act(obs, "explore", 4000)[0])
+    window = {**unpaid, "reward": np.zeros((16, 3), np.float32),
+              "discount": np.ones((16, 3), np.float32), "continues": np.ones((16, 3), bool),
+              "next_obs": np.repeat(unpaid["next_obs"][:, None], 3, 1)}  # 3-step windows
+    window["reward"][0, 2], window["continues"][0, 2] = 1.0, False  # past its episode's end
+    gac.update(window)
+    assert not gac.rewarded
+    gac.update(batch(rng))  # rewards in [0, 1): pi_E from the next action, beta_t's epoch 0
+    assert gac.act(obs, "explore", 5000)[1]["beta_t"] == 1.0
+    assert gac.act(obs, "explore", 7000)[1]["beta_t"] == 3.0
+    resumed = tiny(GAC, pi_e_from="reward")
+    resumed.load_state(gac.state())
+    assert (resumed.rewarded, resumed.pi_e_start) == (True, 5000)
+    assert tiny(GAC).act(obs, "explore", 7000)[1]["beta_t"] == 8.0  # the paper's: from warm-up
+
+
 def _greedy(beta, num_samples=64, sample_range=2.0, seed=0):
     torch.manual_seed(0)
     critic = Critic(OBS, ACT, (16,), num_critics=2)

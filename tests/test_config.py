@@ -34,6 +34,7 @@ def test_the_block_length_is_checked_against_the_repeat_only_where_blocks_are_us
     ("agent.sample_range", -1.0, "config.agent.sample_range must be >= 0"),
     ("agent.beta", -0.1, "config.agent.beta must be >= 0"),
     ("agent.q_choice", "median", "config.agent.q_choice must be one of max, random, min, mean"),
+    ("agent.pi_e_from", "first_reward", "config.agent.pi_e_from must be one of warmup, reward"),
     ("agent.delta", -1.0, "config.agent.delta must be >= 0"),
     ("agent.policy_noise", -0.2, "config.agent.policy_noise must be >= 0"),
     ("agent.policy_delay", 0, "config.agent.policy_delay must be positive"),

@@ -27,7 +27,8 @@ _DETERMINISTIC = ("policy_noise", "noise_clip", "policy_delay", "exploration_noi
 FIELDS = {
     "sac": _NETWORKS + _TRAINING + _SOFT,
     "gac": _NETWORKS + _TRAINING + _SOFT + ("num_samples", "sample_range", "beta",
-                                            "epoch_env_steps", "q_choice", "greedy"),
+                                            "epoch_env_steps", "q_choice", "greedy",
+                                            "pi_e_from"),
     "oac": _NETWORKS + _TRAINING + _SOFT + ("beta_ub", "delta"),
     "td3": _NETWORKS + _TRAINING + _DETERMINISTIC,
     "rrs": _NETWORKS + _TRAINING + _DETERMINISTIC + ("reward_shifts", "redraw_env_steps"),

@@ -7,12 +7,18 @@ The paper's ablations are switches of one agent: which critic scores pi_E's cand
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
 
 from gac_dmc.agents.sac import SAC
 from gac_dmc.networks import Critic
 
 Q_CHOICES = ("max", "random", "min", "mean")
+# When pi_E starts: with the update phase (the paper's), or once the critics have been trained on a
+# non-zero reward (until then GAC explores as SAC does, and beta_t's epochs count from then).
+PI_E_FROM = ("warmup", "reward")
 
 
 def beta_t(beta: float, step: int, epoch_env_steps: int) -> float:
@@ -64,16 +70,44 @@ class GAC(SAC):
 
     def __init__(self, obs_dim: int, act_dim: int, *, num_samples: int = 32,
                  sample_range: float = 7.0, beta: float = 1.0, epoch_env_steps: int = 1000,
-                 q_choice: str = "max", greedy: bool = True, **sac_kwargs):
+                 q_choice: str = "max", greedy: bool = True, pi_e_from: str = "warmup",
+                 **sac_kwargs):
         super().__init__(obs_dim, act_dim, **sac_kwargs)
         if q_choice not in Q_CHOICES:
             raise ValueError(f"q_choice must be one of {Q_CHOICES}, got {q_choice!r}")
+        if pi_e_from not in PI_E_FROM:
+            raise ValueError(f"pi_e_from must be one of {PI_E_FROM}, got {pi_e_from!r}")
         self.num_samples, self.sample_range = num_samples, sample_range
         self.beta, self.epoch_env_steps = beta, epoch_env_steps
-        self.q_choice, self.greedy = q_choice, greedy
+        self.q_choice, self.greedy, self.pi_e_from = q_choice, greedy, pi_e_from
+        self.rewarded = pi_e_from == "warmup"  # pi_E may start
+        self.pi_e_start = 0 if self.rewarded else -1  # step argument of its first action; -1: none yet
 
     def explore(self, obs, mu, log_std, step):
+        if not self.rewarded:
+            return super().explore(obs, mu, log_std, step)
+        if self.pi_e_start < 0:
+            self.pi_e_start = step
         # Without re-weighting (greedy=False) beta_t = 0 makes pi_E uniform over its candidates.
-        beta = beta_t(self.beta, step, self.epoch_env_steps) if self.greedy else 0.0
+        beta = (beta_t(self.beta, step - self.pi_e_start, self.epoch_env_steps) if self.greedy
+                else 0.0)
         return greedy_exploration(obs, mu, log_std.exp(), self.critic, beta, self.num_samples,
                                   self.sample_range, self.generator, self.q_choice)
+
+    def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
+        if not self.rewarded:
+            paid = batch["reward"] != 0
+            if "continues" in batch:  # n-step windows: only their transitions in the episode
+                paid &= batch["continues"]
+            self.rewarded = bool(paid.any())  # this update is the critics' first on a reward
+        return super().update(batch)
+
+    def state(self) -> dict[str, Any]:
+        if self.pi_e_from == "warmup":  # the paper's state, unchanged
+            return super().state()
+        return {**super().state(), "rewarded": self.rewarded, "pi_e_start": self.pi_e_start}
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        super().load_state(state)
+        if self.pi_e_from == "reward":
+            self.rewarded, self.pi_e_start = bool(state["rewarded"]), int(state["pi_e_start"])
