@@ -89,6 +89,21 @@ def test_pi_e_from_reward_explores_as_sac_until_the_critics_train_on_a_reward():
     assert tiny(GAC).act(obs, "explore", 7000)[1]["beta_t"] == 8.0  # the paper's: from warm-up
 
 
+def test_pi_e_from_reward_is_the_papers_gac_when_the_first_update_holds_a_reward():
+    """The trainer's first update comes before its first exploring action; on a dense task that
+    update's batch holds rewards, and the switch changes nothing from then on."""
+    rng = np.random.default_rng(4)
+    batches = [batch(rng) for _ in range(3)]
+    paper, waiting = tiny(GAC), tiny(GAC, pi_e_from="reward")
+    obs = batches[0]["obs"][0]
+    for b in batches:
+        assert paper.update(b) == waiting.update(b)
+        for step in (0, 2, 1998):
+            a, info = paper.act(obs, "explore", step)
+            b_action, b_info = waiting.act(obs, "explore", step)
+            assert np.array_equal(a, b_action) and info == b_info
+
+
 def _greedy(beta, num_samples=64, sample_range=2.0, seed=0):
     torch.manual_seed(0)
     critic = Critic(OBS, ACT, (16,), num_critics=2)
