@@ -66,10 +66,14 @@ class ReplayBuffer:
                      next_obs=self._data["next_obs"][window], continues=continues)
         return batch
 
+    def _oldest_first(self) -> np.ndarray:
+        """Slot indices of the held transitions in the order they were added."""
+        return np.arange(self._index - self._size, self._index) % self.capacity
+
     def recent_episodes(self, count: int) -> list[np.ndarray]:
         """Slot indices of the last `count` complete episodes, oldest first, each in time order:
         inspection of what training saw, without touching the sampling RNG."""
-        order = np.arange(self._index - self._size, self._index) % self.capacity
+        order = self._oldest_first()
         ends = np.flatnonzero(self._last[order])
         # before the first end, an episode is complete only if the ring has not overwritten its start
         starts = np.concatenate([[0 if self._size < self.capacity else -1], ends[:-1] + 1])
@@ -79,7 +83,7 @@ class ReplayBuffer:
     def first_reward(self) -> tuple[int, int, float] | None:
         """Of the oldest held transition with a non-zero reward: how many held transitions and
         episode ends come before it, and its reward; None where no held transition has one."""
-        order = np.arange(self._index - self._size, self._index) % self.capacity
+        order = self._oldest_first()
         rewards = self._data["reward"][order]
         rewarded = np.flatnonzero(rewards)
         if not rewarded.size:
