@@ -106,6 +106,34 @@ def split_tree(tree: Any, path: str = "") -> tuple[Any, dict[str, np.ndarray]]:
     return walk(tree, path), arrays
 
 
+def flatten_tree(tree: Any, path: str = "") -> dict[str, Any]:
+    """Every leaf of a saved tree (array or JSON value) by its path, "agent/actor/net.0.weight"."""
+    if isinstance(tree, dict):
+        items = tree.items()
+    elif isinstance(tree, (list, tuple)):
+        items = enumerate(tree)
+    else:
+        return {path: tree}
+    return {k: v for key, node in items
+            for k, v in flatten_tree(node, f"{path}/{key}" if path else str(key)).items()}
+
+
+def tree_differences(a: Any, b: Any) -> tuple[list[str], list[str], list[str]]:
+    """Paths where two saved trees differ bit for bit (dtype, shape, bytes; JSON type and value),
+    the paths only `a` has, and those only `b` has."""
+    flat_a, flat_b = flatten_tree(a), flatten_tree(b)
+
+    def same(x: Any, y: Any) -> bool:
+        if isinstance(x, (np.ndarray, np.generic)) or isinstance(y, (np.ndarray, np.generic)):
+            x, y = np.asarray(x), np.asarray(y)
+            return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+        return type(x) is type(y) and x == y
+
+    shared = [p for p in flat_a if p in flat_b]
+    return ([p for p in shared if not same(flat_a[p], flat_b[p])],
+            [p for p in flat_a if p not in flat_b], [p for p in flat_b if p not in flat_a])
+
+
 def join_tree(skeleton: Any, arrays: dict[str, np.ndarray]) -> Any:
     """Inverse of split_tree; raises CheckpointError for a missing or altered array."""
     if isinstance(skeleton, dict):

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from conftest import assert_same
-from gac_dmc.checkpointing import CheckpointError, CheckpointStore, restore_path
+from gac_dmc.checkpointing import (CheckpointError, CheckpointStore, restore_path,
+                                   tree_differences)
 
 
 def tree():
@@ -21,6 +22,22 @@ def test_round_trip_keeps_values_dtypes_and_structure(tmp_path):
     restored, meta = store.restore(7)
     assert_same(tree(), restored)
     assert meta == {"config": {"seed": 1}}
+
+
+def test_tree_differences_are_bitwise_and_name_the_keys_only_one_tree_has(tmp_path):
+    store = CheckpointStore(str(tmp_path / "ck"))
+    store.save(7, tree(), {})
+    restored = store.restore(7)[0]
+    assert tree_differences(tree(), restored) == ([], [], [])
+    other = tree()
+    other["net"]["w"][0, 0] = -0.0  # equal as a number, not as bits
+    other["rng"] = other["rng"].astype(np.int8)
+    other["mixed"][2]["a"] = 0.25
+    other["count"] = 3.0
+    del other["name"]
+    other["net"]["extra"] = np.zeros(1)
+    assert tree_differences(restored, other) == (
+        ["net/w", "rng", "count", "mixed/2/a"], ["name"], ["net/extra"])
 
 
 def test_keeps_only_the_newest_and_never_lists_unfinished_steps(tmp_path):
