@@ -143,7 +143,8 @@ def table(rows: Rows, tasks: list[str], agents: list[str], variant: str, env_ste
 
 def first_reward_table(rows: Rows, tasks: list[str], agents: list[str], variant: str) -> str:
     """Markdown: per task and agent, when each seed's training first saw a non-zero reward and
-    how pi_E explored at that action; empty where no run of the selection has a record."""
+    how pi_E explored at that action ("-": none yet); empty where no run of the selection has a
+    record."""
     seeds = sorted({r["seed"] for r in rows})
     lines = []
     for task in tasks:
@@ -162,8 +163,9 @@ def first_reward_table(rows: Rows, tasks: list[str], agents: list[str], variant:
                     f"beta_t {r['beta_t']:g}, pi_E entropy {r['pi_e_entropy']:.2f}, rank "
                     f"{r['pi_e_rank']:.0f}" if r["pi_e_entropy"] is not None else "after warm-up")
                 cells.append(f"{r['env_steps']} (episode {r['episode']}, {how})")
-            steps = [r["env_steps"] for r in found.values()]
-            cells.append(f"{np.median(steps):.0f}")
+            # A seed without a record counts as later than every seed with one.
+            median = np.median([found[s]["env_steps"] if s in found else np.inf for s in seeds])
+            cells.append(f"{median:.0f}" if np.isfinite(median) else "-")
             lines.append("| " + " | ".join(cells) + " |")
     if not lines:
         return ""

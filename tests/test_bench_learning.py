@@ -116,7 +116,7 @@ def test_differences_are_welchs_test_between_two_cells():
                         f"({100 * (mean_a / mean_b - 1):+.1f}%) |")
 
 
-def test_first_reward_table_has_a_cell_per_seed_and_the_median():
+def test_first_reward_table_has_a_cell_per_seed_and_the_median_counting_none_as_last():
     def record(agent, seed, env_steps, warmup, entropy=None):
         return {"benchmark": "learning", "task": "reacher-easy", "agent": agent,
                 "variant": "base", "seed": seed, "env_steps": env_steps, "episode": 2,
@@ -126,14 +126,16 @@ def test_first_reward_table_has_a_cell_per_seed_and_the_median():
 
     rows = [record("gac", 0, 678, False, 3.21), record("gac", 1, 200, True),
             record("gac", 2, 9000, False, 0.5), record("sac", 1, 4000, False),
-            {**record("sac", 0, 1, True), "variant": "other"}]
+            record("sac", 2, 100, False), {**record("sac", 0, 1, True), "variant": "other"}]
     lines = learning.first_reward_table(rows, ["reacher-easy", "pendulum-swingup"],
                                         ["gac", "sac"], "base").splitlines()
     assert lines[0] == "| task | agent | seed 0 | seed 1 | seed 2 | median env steps |"
     assert lines[2] == ("| reacher-easy | gac | 678 (episode 2, beta_t 3, pi_E entropy 3.21, rank "
                         "4) | 200 (episode 2, warm-up) | 9000 (episode 2, beta_t 3, pi_E entropy "
                         "0.50, rank 4) | 678 |")
-    assert lines[3] == "| reacher-easy | sac | - | 4000 (episode 2, after warm-up) | - | 4000 |"
+    # seed 0 has no record yet: it counts as later than both others
+    assert lines[3] == ("| reacher-easy | sac | - | 4000 (episode 2, after warm-up) | 100 (episode "
+                        "2, after warm-up) | 4000 |")
     assert len(lines) == 4  # no pendulum row, and not variant other
     assert learning.first_reward_table(rows, ["walker-walk"], ["gac"], "base") == ""
 
