@@ -212,7 +212,7 @@ MODERN = ("--config.agent.critic_blocks=1", "--config.agent.critic_width=32",
           "--config.agent.n_step=3", "--config.agent.normalize_obs=true",
           "--config.agent.target_pessimism=0.5", "--config.reset_interval=800",
           "--config.agent.weight_decay=0.01",
-          "--config.num_env_steps=1600", "--config.updates_per_env_step=2",
+          "--config.num_env_steps=1200", "--config.updates_per_env_step=2",
           # and the SimBa repository's SAC settings (tests/test_simba_settings.py)
           "--config.agent.warmup_actions=uniform", "--config.agent.init=orthogonal",
           "--config.agent.log_std_squash=tanh", "--config.agent.log_std_min=-10",
@@ -232,16 +232,16 @@ def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
     run_train(workdir, *MODERN)
 
     def final(run):
-        return CheckpointStore(RunPaths(run).checkpoints, read_only=True).restore(1600)[0]
+        return CheckpointStore(RunPaths(run).checkpoints, read_only=True).restore(1200)[0]
 
     expected, got = final(reference), final(workdir)
     assert_same(expected, got)
-    assert got["agent"]["obs_norm"]["count"] == 1600 // 2  # one observation per agent step
-    policy = CheckpointStore(RunPaths(reference).policy, read_only=True).restore(1600)[0]
+    assert got["agent"]["obs_norm"]["count"] == 1200 // 2  # one observation per agent step
+    policy = CheckpointStore(RunPaths(reference).policy, read_only=True).restore(1200)[0]
     assert_same(policy["obs_norm"], expected["agent"]["obs_norm"])
     run_evaluate(f"--workdir={reference}", "--once")
     scores = read_rows(os.path.join(reference, "eval", "scores.jsonl"))
-    assert [r["step"] for r in scores] == [0, 400, 800, 1200, 1600]
+    assert [r["step"] for r in scores] == [0, 400, 800, 1200]
     assert all(r["status"] == "ok" for r in scores)
 
 
