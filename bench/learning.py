@@ -211,6 +211,11 @@ def main(argv: list[str]) -> None:
     if {"gac", "sac"} <= set(agents):
         print("\nGreedy minus plain exploration on the same config, with 95% Welch intervals:\n")
         print(differences(rows, tasks, [(("gac", variant()), ("sac", variant()))], steps))
+    baselines = [a for a in agents if a not in ("gac", "sac")]
+    if "gac" in agents and baselines:
+        print("\nEach baseline minus GAC on the same config, with 95% Welch intervals:\n")
+        print(differences(rows, tasks, [((a, variant()), ("gac", variant())) for a in baselines],
+                          steps))
     first = first_reward_table(first_rewards, tasks, agents, variant())
     if first:
         print("\nFirst non-zero training reward (env steps, and pi_E at that action; warm-up acts "
