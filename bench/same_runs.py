@@ -45,11 +45,11 @@ def train(config: str, workdir: str, task: str, seed: int) -> dict[str, Any]:
         raise SystemExit(f"the trainer of {workdir} exited with {proc.returncode} (its error is "
                          "above)")
     store = CheckpointStore(os.path.join(workdir, "checkpoints"), read_only=True)
-    step = store.steps()[-1]
-    if step != _ENV_STEPS.value:
-        raise SystemExit(f"{workdir}: newest checkpoint is at {step}, not {_ENV_STEPS.value}; "
-                         "give a new --root for a new budget")
-    return store.restore(step)[0]
+    steps = store.steps()
+    if not steps or steps[-1] != _ENV_STEPS.value:
+        raise SystemExit(f"{workdir}: no full checkpoint at {_ENV_STEPS.value} env steps (it has "
+                         f"{steps}); give a new --root for a new budget")
+    return store.restore(steps[-1])[0]
 
 
 def main(argv: list[str]) -> None:
