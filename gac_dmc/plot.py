@@ -26,6 +26,7 @@ _OUTPUT = flags.DEFINE_string(
     "output", None, "PNG to write; default <the one folder given>/plots/learning_curves.png.")
 _VARIANTS = flags.DEFINE_multi_string(
     "variant", [], "Only these variants of a results CSV's rows (repeat the flag); default all.")
+_TASKS = flags.DEFINE_list("tasks", [], "Only these tasks' panels; default every task.")
 _ANCHORS = flags.DEFINE_string(
     "anchors", None, "Published returns to mark, e.g. ../shared/anchors/dmc_returns.csv.")
 
@@ -113,6 +114,12 @@ def main(argv: list[str]) -> None:
         anchors = read_anchors(_ANCHORS.value) if _ANCHORS.value else None
     except (ResultsError, OSError, KeyError, ValueError) as e:
         sys.exit(f"gac_dmc.plot: error: {e}")
+    if _TASKS.value:
+        absent = [t for t in _TASKS.value if t not in groups]
+        if absent:
+            sys.exit(f"gac_dmc.plot: error: no curves of {', '.join(absent)} in "
+                     f"{', '.join(paths)}; it has {', '.join(sorted(groups)) or 'none'}")
+        groups = {t: groups[t] for t in _TASKS.value}
     if not groups:
         sys.exit(f"gac_dmc.plot: error: nothing to plot in {', '.join(paths)}"
                  + (f" for variants {_VARIANTS.value}" if _VARIANTS.value else ""))

@@ -209,7 +209,8 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
                        "x,sac,walker-run,100000,261.1,90.9,10\nx,bro,walker-run,2000000,9,1,5\n")
     out = str(tmp_path / "curves.png")
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", csv_path, "--variant=base",
-                           f"--anchors={anchors}", f"--output={out}"], capture_output=True,
+                           "--tasks=walker-run", f"--anchors={anchors}", f"--output={out}"],
+                          capture_output=True,
                           text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == f"wrote {out} (6 runs)"
@@ -224,6 +225,11 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
                            f"--output={out}"], capture_output=True, text=True, cwd=REPO,
                           timeout=HANG_GUARD_S)
     assert proc.returncode != 0 and "nothing to plot" in proc.stderr.strip().splitlines()[-1]
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.plot", csv_path, "--tasks=cheetah-run",
+                           f"--output={out}"], capture_output=True, text=True, cwd=REPO,
+                          timeout=HANG_GUARD_S)
+    assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
+        f"gac_dmc.plot: error: no curves of cheetah-run in {csv_path}; it has walker-run"]
 
 
 def test_training_diagnostics_are_means_since_the_previous_evaluation(tmp_path):
