@@ -3,6 +3,7 @@ action repeat, and an exact snapshot of the simulator for resuming mid-episode."
 
 from __future__ import annotations
 
+import logging
 from typing import Any
 
 import numpy as np
@@ -18,12 +19,23 @@ from gac_dmc.rng import mt19937_from_tree, mt19937_to_tree
 _INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
 
 
+class _DropSuiteModelDeprecations(logging.Filter):
+    """MuJoCo's compiler warns that dm_control's own cheetah model uses `settotalmass`, at every
+    load of it: a line on every cheetah process's stderr that no user can act on."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "compiler attribute 'settotalmass' is deprecated" not in record.getMessage()
+
+
 def _suite():
     """dm_control's suite, imported on first use: it fixes its GL backend from MUJOCO_GL when
     imported, so the backend is chosen just before."""
     select_mujoco_gl()
     from dm_control import suite
 
+    absl_logger = logging.getLogger("absl")  # dm_control reports MuJoCo's warnings through it
+    if not any(isinstance(f, _DropSuiteModelDeprecations) for f in absl_logger.filters):
+        absl_logger.addFilter(_DropSuiteModelDeprecations())
     return suite
 
 

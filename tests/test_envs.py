@@ -123,3 +123,13 @@ class TestConformanceUnflattened(_Conformance, absltest.TestCase):
     def make_object_under_test(self):
         env = suite.load("walker", "walk", task_kwargs={"random": 0})
         return ActionRepeat(RescaleAction(SuiteSnapshot(env)), self.action_repeat)
+
+
+def test_loading_cheetah_logs_no_deprecation_of_its_own_model(caplog):
+    import logging
+
+    with caplog.at_level(logging.WARNING):
+        make_env("cheetah-run", seed=0).reset()
+        logging.getLogger("absl").warning("a MuJoCo warning about something else")
+    assert "settotalmass" not in caplog.text
+    assert "a MuJoCo warning about something else" in caplog.text
