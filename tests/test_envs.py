@@ -125,11 +125,25 @@ class TestConformanceUnflattened(_Conformance, absltest.TestCase):
         return ActionRepeat(RescaleAction(SuiteSnapshot(env)), self.action_repeat)
 
 
-def test_loading_cheetah_logs_no_deprecation_of_its_own_model(caplog):
+def test_loading_cheetah_logs_no_deprecation_of_its_own_model():
     import logging
 
-    with caplog.at_level(logging.WARNING):
+    class Records(logging.Handler):
+        def __init__(self):
+            super().__init__(logging.WARNING)
+            self.messages = []
+
+        def emit(self, record):
+            self.messages.append(record.getMessage())
+
+    records, absl_logger = Records(), logging.getLogger("absl")
+    level = absl_logger.level  # other tests' entry points may have set absl's verbosity
+    absl_logger.addHandler(records)  # dm_control logs MuJoCo's warnings to it
+    absl_logger.setLevel(logging.WARNING)
+    try:
         make_env("cheetah-run", seed=0).reset()
-        logging.getLogger("absl").warning("a MuJoCo warning about something else")
-    assert "settotalmass" not in caplog.text
-    assert "a MuJoCo warning about something else" in caplog.text
+        absl_logger.warning("a MuJoCo warning about something else")
+    finally:
+        absl_logger.removeHandler(records)
+        absl_logger.setLevel(level)
+    assert records.messages == ["a MuJoCo warning about something else"]
