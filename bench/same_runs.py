@@ -18,7 +18,8 @@ from typing import Any
 from absl import app, flags
 
 from gac_dmc.checkpointing import CheckpointStore, flatten_tree, tree_differences
-from gac_dmc.cli import parse_seeds
+from gac_dmc.cli import one_line_flags_parser, parse_seeds
+from gac_dmc.config import ConfigError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -54,9 +55,16 @@ def train(config: str, workdir: str, task: str, seed: int) -> dict[str, Any]:
 
 def main(argv: list[str]) -> None:
     del argv
+    try:
+        seeds = parse_seeds(_SEEDS.value)
+    except ConfigError as e:
+        sys.exit(f"bench/same_runs.py: error: {e}")
+    for flag, path in (("a", _A.value), ("b", _B.value)):
+        if not os.path.isfile(path.partition(":")[0]):
+            sys.exit(f"bench/same_runs.py: error: --{flag}={path}: no such config file")
     identical = True
     for task in _TASKS.value:
-        for seed in parse_seeds(_SEEDS.value):
+        for seed in seeds:
             trees = [train(os.path.abspath(config), os.path.join(_ROOT.value, task, name,
                                                                   f"seed{seed}"), task, seed)
                      for name, config in (("a", _A.value), ("b", _B.value))]
@@ -71,4 +79,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    app.run(main, flags_parser=one_line_flags_parser("bench/same_runs.py"))
