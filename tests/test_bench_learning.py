@@ -267,3 +267,16 @@ def test_a_results_csv_with_a_short_or_repeated_row_is_refused_in_one_line(tmp_p
     path.write_text(good + good.splitlines()[1].rpartition(",")[0] + "\n")
     with pytest.raises(results.ResultsError, match="learning.csv:3 is not a valid row"):
         results.read(str(path))
+
+
+@pytest.mark.slow
+def test_same_runs_refuses_bad_input_in_one_line_before_training(tmp_path):
+    script = os.path.join(REPO, "bench", "same_runs.py")
+    for flags, message in ((["--b=configs/nope.py"], "--b=configs/nope.py: no such config file"),
+                           (["--b=configs/base.py", "--seeds=a-b"], "is not a list of seeds"),
+                           ([], "Flag --b must have a value")):
+        proc = subprocess.run([sys.executable, script, f"--root={tmp_path}", *flags], cwd=REPO,
+                              capture_output=True, text=True, timeout=HANG_GUARD_S)
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode != 0 and len(lines) == 1 and message in lines[0], lines
+    assert not os.listdir(tmp_path)
