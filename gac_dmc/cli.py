@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import collections
 import itertools
+import signal
 import sys
 from typing import Callable
 
@@ -43,9 +44,12 @@ def unknown_field_message(e: BaseException) -> str:
 
 
 def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
-    """An absl flags_parser that turns any flag or config-override error into one line."""
+    """An absl flags_parser that turns any flag or config-override error into one line, and lets
+    a reader that stops early (`| head`) end the program quietly, as it ends any Unix tool."""
 
     def parse(argv: list[str]) -> list[str]:
+        if hasattr(signal, "SIGPIPE"):
+            signal.signal(signal.SIGPIPE, signal.SIG_DFL)
         try:
             rest = flags.FLAGS(argv)
             refuse_repeated_tuple_overrides(argv, flags.FLAGS)

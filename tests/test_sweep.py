@@ -35,6 +35,14 @@ def test_dry_run_prints_the_grid_and_writes_nothing(tmp_path):
     assert not root.exists()
 
 
+def test_a_reader_that_closes_early_ends_the_dry_run_quietly(tmp_path):
+    proc = subprocess.Popen(sweep_command(tmp_path / "sweep", "--dry_run"), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # as `| head -1` does once it has its line
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == -signal.SIGPIPE and err == ""
+
+
 def test_slurm_dry_run_shows_the_submission_submitit_would_make(tmp_path):
     root = tmp_path / "sweep"
     proc = subprocess.run(
