@@ -20,6 +20,9 @@ TINY = ("--config.agent.hidden_dims=32,32", "--config.batch_size=32",
         "--config.eval_interval=400", "--config.checkpoint_interval=400",
         "--config.num_threads=1")
 
+# Videos at the CPU-cheap render quality (no anti-aliasing, a small shadow map): half the cost.
+CHEAP_VIDEO = ("--video_samples=0", "--video_shadow_size=512")
+
 # A hang guard for subprocesses, not a deadline: a tiny run takes well under a minute even on a
 # busy machine.
 HANG_GUARD_S = 900

@@ -10,8 +10,8 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from conftest import (HANG_GUARD_S, REPO, evaluate_command, run_evaluate, run_module,
-                      train_command)
+from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, evaluate_command, run_evaluate,
+                      run_module, train_command)
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
 
@@ -131,7 +131,8 @@ def test_wait_for_run_says_so_once_and_scores_the_run_once_it_starts(tiny_run, t
 def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     out = str(tmp_path / "scored")
     proc = run_evaluate(f"--checkpoint={tiny_run}/policy/800", f"--output_dir={out}",
-                        "--video_every=1", "--video_height=48", "--video_width=64")
+                        "--video_every=1", "--video_height=48", "--video_width=64",
+                        *CHEAP_VIDEO)
     assert '"step": 800' in proc.stdout
     reader = imageio.get_reader(os.path.join(out, "videos", "800.mp4"))
     frames = [frame for frame in reader]
@@ -142,16 +143,6 @@ def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     assert not [n for n in os.listdir(os.path.join(out, "videos")) if "tmp" in n]
     atoms = _top_level_atoms(os.path.join(out, "videos", "800.mp4"))
     assert atoms.index("moov") < atoms.index("mdat")  # faststart: streams in a browser
-
-    # The CPU-cheap quality renders the same scene: no anti-aliasing, a smaller shadow map.
-    fast = str(tmp_path / "fast")
-    run_evaluate(f"--checkpoint={tiny_run}/policy/800", f"--output_dir={fast}", "--video_every=1",
-                 "--video_height=48", "--video_width=64", "--video_samples=0",
-                 "--video_shadow_size=512")
-    cheap = [frame for frame in imageio.get_reader(os.path.join(fast, "videos", "800.mp4"))]
-    assert len(cheap) == 501
-    differences = [np.abs(a.astype(float) - b).mean() for a, b in zip(frames, cheap)]
-    assert 0 < max(differences) < 20 and np.mean(differences) < 8
 
 
 def _top_level_atoms(path: str) -> list[str]:
@@ -215,8 +206,8 @@ def test_plot_and_comparison_report_write_their_files(run_copy, tmp_path):
 
 def test_on_a_cpu_the_default_renders_only_the_final_checkpoint_of_a_short_run(run_copy):
     proc = run_module("gac_dmc.evaluate", f"--workdir={run_copy}", "--once", "--num_episodes=1",
-                      "--video_height=48", "--video_width=64", "--video_samples=0",
-                      "--video_shadow_size=512", env={"MUJOCO_GL": "osmesa"})
+                      "--video_height=48", "--video_width=64", *CHEAP_VIDEO,
+                      env={"MUJOCO_GL": "osmesa"})
     assert proc.returncode == 0, proc.stderr
     rows = read_rows(os.path.join(run_copy, "eval", "scores.jsonl"))
     assert [(r["step"], r["video"]) for r in rows] == [

@@ -13,7 +13,7 @@ import imageio.v2 as imageio
 import numpy as np
 import pytest
 
-from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
+from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
                       train_command)
 from gac_dmc.checkpointing import CheckpointError, CheckpointStore, finalized_steps, restore_path
 from gac_dmc.metrics import TIMING_KEYS, read_rows
@@ -198,7 +198,7 @@ def test_evaluator_killed_mid_video_restarts_without_duplicates_or_torn_videos(t
     paths = RunPaths(workdir)
     # Videos of steps 0 and 1200 only, at the CPU-cheap quality, killed inside 1200's.
     flags = (f"--workdir={workdir}", "--once", "--video_every=3", "--video_height=48",
-             "--video_width=64", "--video_samples=0", "--video_shadow_size=512")
+             "--video_width=64", *CHEAP_VIDEO)
     run_evaluate(*flags, kill_at="eval:1200:40")  # mid-episode, 21 frames into 1200's video
     assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400, 800]
     assert sorted(os.listdir(paths.eval_videos)) == ["0.mp4", "1200.tmp.mp4"]
