@@ -17,10 +17,10 @@ import os
 import subprocess
 import sys
 
-from absl import app, flags
+from absl import flags
 
 from gac_dmc import results
-from gac_dmc.cli import parse_seeds
+from gac_dmc.cli import parse_seeds, run_app
 from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.metrics import RowsError
 from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
@@ -235,4 +235,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main)
+    run_app(main, "bench/learning.py")

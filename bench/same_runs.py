@@ -15,10 +15,10 @@ import subprocess
 import sys
 from typing import Any
 
-from absl import app, flags
+from absl import flags
 
 from gac_dmc.checkpointing import CheckpointStore, flatten_tree, tree_differences
-from gac_dmc.cli import one_line_flags_parser, parse_seeds
+from gac_dmc.cli import parse_seeds, run_app
 from gac_dmc.config import ConfigError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -79,4 +79,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main, flags_parser=one_line_flags_parser("bench/same_runs.py"))
+    run_app(main, "bench/same_runs.py")

@@ -23,7 +23,7 @@ import tempfile
 import time
 
 import numpy as np
-from absl import app, flags
+from absl import flags
 import ml_collections
 from ml_collections import config_flags
 
@@ -290,6 +290,6 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    from gac_dmc.cli import one_line_flags_parser
+    from gac_dmc.cli import run_app
 
-    app.run(main, flags_parser=one_line_flags_parser("bench/speed.py"))
+    run_app(main, "bench/speed.py")

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import collections
 import itertools
-import signal
+import os
 import sys
 from typing import Callable
 
-from absl import flags, logging
+from absl import app, flags, logging
 
 from gac_dmc.config import ConfigError
 
@@ -44,12 +44,9 @@ def unknown_field_message(e: BaseException) -> str:
 
 
 def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
-    """An absl flags_parser that turns any flag or config-override error into one line, and lets
-    a reader that stops early (`| head`) end the program quietly, as it ends any Unix tool."""
+    """An absl flags_parser that turns any flag or config-override error into one line."""
 
     def parse(argv: list[str]) -> list[str]:
-        if hasattr(signal, "SIGPIPE"):
-            signal.signal(signal.SIGPIPE, signal.SIG_DFL)
         try:
             rest = flags.FLAGS(argv)
             refuse_repeated_tuple_overrides(argv, flags.FLAGS)
@@ -60,6 +57,22 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
             sys.exit(f"{prog}: error: {error_text(e)}")
 
     return parse
+
+
+def run_app(main: Callable[[list[str]], None], prog: str,
+        flags_parser: Callable[[list[str]], list[str]] | None = None) -> None:
+    """absl's app.run with one-line flag errors; a reader of stdout that stops early (`| head`)
+    ends the program with status 1 and no traceback."""
+
+    def until_the_reader_leaves(argv: list[str]) -> None:
+        try:
+            main(argv)
+            sys.stdout.flush()
+        except BrokenPipeError:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit flush too
+            sys.exit(1)
+
+    app.run(until_the_reader_leaves, flags_parser=flags_parser or one_line_flags_parser(prog))
 
 
 def parse_seeds(text: str) -> list[int]:

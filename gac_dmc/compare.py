@@ -12,9 +12,9 @@ import os
 import sys
 
 import numpy as np
-from absl import app, flags, logging
+from absl import flags, logging
 
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import run_app
 from gac_dmc.config import ConfigError
 from gac_dmc.curves import Groups, load_groups
 from gac_dmc.metrics import RowsError
@@ -114,4 +114,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main, flags_parser=one_line_flags_parser("gac_dmc.compare"))
+    run_app(main, "gac_dmc.compare")

@@ -17,9 +17,9 @@ import os
 from typing import Any
 
 import numpy as np
-from absl import app, flags
+from absl import flags
 
-from gac_dmc.cli import one_line_flags_parser, run_reader_main
+from gac_dmc.cli import run_app, run_reader_main
 from gac_dmc.workdir import RunPaths, write_json_atomic
 
 _PROG = "gac_dmc.critic_bias"
@@ -156,4 +156,4 @@ def _report() -> list[str]:
 
 
 if __name__ == "__main__":
-    app.run(run_reader_main(_PROG, _report), flags_parser=one_line_flags_parser(_PROG))
+    run_app(run_reader_main(_PROG, _report), _PROG)

@@ -13,10 +13,10 @@ import sys
 import time
 from typing import Any
 
-from absl import app, flags, logging
+from absl import flags, logging
 
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import run_app
 from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
@@ -256,4 +256,4 @@ def _score_one(path: str, output_dir: str | None) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main, flags_parser=one_line_flags_parser("gac_dmc.evaluate"))
+    run_app(main, "gac_dmc.evaluate")

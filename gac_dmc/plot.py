@@ -12,9 +12,9 @@ import os
 import sys
 
 import numpy as np
-from absl import app, flags, logging
+from absl import flags, logging
 
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import run_app
 from gac_dmc.curves import Anchors, Groups, find_runs, load_groups, read_anchors
 from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci
@@ -143,4 +143,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main, flags_parser=one_line_flags_parser("gac_dmc.plot"))
+    run_app(main, "gac_dmc.plot")

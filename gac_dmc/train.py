@@ -16,10 +16,10 @@ import time
 from typing import Any
 
 import numpy as np
-from absl import app, flags, logging
+from absl import flags, logging
 from ml_collections import ConfigDict, config_flags
 
-from gac_dmc.cli import one_line_flags_parser, unknown_field_message
+from gac_dmc.cli import run_app, unknown_field_message
 from gac_dmc.config import ConfigError, config_to_dict, validate
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
@@ -399,4 +399,4 @@ def main(argv: list[str]) -> None:
 
 if __name__ == "__main__":
     define_flags()
-    app.run(main, flags_parser=one_line_flags_parser("gac_dmc.train"))
+    run_app(main, "gac_dmc.train")

@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import os
 
-from absl import app, flags
+from absl import flags
 
-from gac_dmc.cli import one_line_flags_parser, run_reader_main
+from gac_dmc.cli import run_app, run_reader_main
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.workdir import RunPaths, open_new
 
@@ -125,4 +125,4 @@ def _report() -> list[str]:
 
 
 if __name__ == "__main__":
-    app.run(run_reader_main(_PROG, _report), flags_parser=one_line_flags_parser(_PROG))
+    run_app(run_reader_main(_PROG, _report), _PROG)

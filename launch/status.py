@@ -5,9 +5,9 @@ from __future__ import annotations
 import os
 import sys
 
-from absl import app, flags, logging
+from absl import flags, logging
 
-from gac_dmc.cli import one_line_flags_parser
+from gac_dmc.cli import run_app
 from gac_dmc.curves import find_runs
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
@@ -63,4 +63,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main, flags_parser=one_line_flags_parser("status"))
+    run_app(main, "status")

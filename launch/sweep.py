@@ -17,9 +17,9 @@ import sys
 import time
 from typing import TYPE_CHECKING
 
-from absl import app, flags, logging
+from absl import flags, logging
 
-from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds,
+from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds, run_app,
                          refuse_repeated_tuple_overrides, unknown_field_message)
 from gac_dmc.config import ConfigError, validate
 from gac_dmc.metrics import RowsError
@@ -321,4 +321,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    app.run(main, flags_parser=parse_flags)
+    run_app(main, "sweep", parse_flags)

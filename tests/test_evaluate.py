@@ -7,7 +7,6 @@ import subprocess
 import time
 
 import imageio.v2 as imageio
-import numpy as np
 import pytest
 
 from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, evaluate_command, run_evaluate,

@@ -40,7 +40,7 @@ def test_a_reader_that_closes_early_ends_the_dry_run_quietly(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     proc.stdout.close()  # as `| head -1` does once it has its line
     _, err = proc.communicate(timeout=HANG_GUARD_S)
-    assert proc.returncode == -signal.SIGPIPE and err == ""
+    assert proc.returncode == 1 and err == ""
 
 
 def test_slurm_dry_run_shows_the_submission_submitit_would_make(tmp_path):
