@@ -90,14 +90,16 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     a.target_pessimism = 1.0
     # Settings where the SimBa repository's SAC (the SAC anchor) differs from the authors' rlkit
     # code; configs/simba_settings.py switches them all. Warm-up acts with the initial policy
-    # (policy) or uniformly at random (uniform). Weights: PyTorch's default init, the Gaussian
+    # (policy) or uniformly at random (uniform); None: as the agent's own paper does, uniform for
+    # td3 and rrs (TD3's start steps), policy for gac, sac and oac (the authors' rlkit code).
+    # Weights: PyTorch's default init, the Gaussian
     # actor's output layer U(+-1e-3) as rlkit's (default); orthogonal, gain sqrt(2) in hidden and 1
     # in output layers, zero biases (orthogonal; also in residual blocks, where SimBa's own
     # residual networks use He-normal instead); or the authors' rlkit init (rlkit): hidden weights
     # U(+-1/sqrt(n)) with n the layer's output width (rlkit's fanin_init reads torch's [out, in]
     # weight), biases 0.1, output layers U(+-3e-3) (critics, TD3's actor) and U(+-1e-3) (the
     # Gaussian actor).
-    a.warmup_actions = "policy"
+    a.warmup_actions = ml_collections.FieldReference(None, field_type=str)
     a.init = "default"
     # Target critics start as copies of the online ones (copy) or, as the authors' rlkit builds
     # them, as networks drawn separately from the agent's seed that the soft updates pull in
@@ -258,12 +260,13 @@ def validate(config: ml_collections.ConfigDict) -> None:
         if config.agent[name] < 0:
             raise ConfigError(f"config.agent.{name} must be >= 0, got {config.agent[name]}")
     for name, choices in (("q_choice", Q_CHOICES), ("pi_e_from", PI_E_FROM),
-                          ("warmup_actions", WARMUP_ACTIONS),
+                          ("warmup_actions", (*WARMUP_ACTIONS, None)),  # None: the agent's
                           ("init", INITS), ("target_init", TARGET_INITS),
                           ("log_std_squash", LOG_STD_SQUASHES),
                           ("update_order", UPDATE_ORDERS), ("temperature_loss", TEMPERATURE_LOSSES)):
         if config.agent[name] not in choices:
-            raise ConfigError(f"config.agent.{name} must be one of {', '.join(choices)}, got "
+            shown = ", ".join(c for c in choices if c is not None)
+            raise ConfigError(f"config.agent.{name} must be one of {shown}, got "
                               f"{config.agent[name]!r}")
     if not config.agent.log_std_min < config.agent.log_std_max:
         raise ConfigError(f"config.agent.log_std_min must be below log_std_max, got "
@@ -301,6 +304,7 @@ def upgrade_saved(saved: dict) -> dict:
         target_min = agent.pop("target_min")
         agent.setdefault("target_pessimism", 1.0 if target_min else 0.0)
     agent.setdefault("bf16", False)  # runs from before the field trained in fp32
+    agent.setdefault("warmup_actions", "policy")  # and warmed up with the policy
     return {**saved, "agent": agent}
 
 

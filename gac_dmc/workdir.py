@@ -154,7 +154,9 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
     """Creates the run folder, takes its lock and checks the config against config.json."""
     import datetime
 
-    from gac_dmc.config import ConfigError, config_differences, config_to_dict, read_saved
+    from gac_dmc.agents import AGENTS
+    from gac_dmc.config import (ConfigError, config_differences, config_to_dict, read_saved,
+                                upgrade_saved)
     from gac_dmc.device import native_bf16, resolve_device
 
     paths = RunPaths(os.path.abspath(workdir))
@@ -164,9 +166,12 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
     except OSError as e:
         raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
     saved = read_saved(paths.config) if os.path.exists(paths.config) else None
-    if config.agent.bf16 is None:  # auto: what the run used so far, else what the hardware runs
-        config.agent.bf16 = (bool(saved.get("agent", {}).get("bf16", False)) if saved else
-                             native_bf16(resolve_device(config.device)))
+    used = upgrade_saved(saved)["agent"] if saved else {}  # auto fields: what the run used so far
+    if config.agent.bf16 is None:  # else what the hardware runs
+        config.agent.bf16 = bool(used.get("bf16", native_bf16(resolve_device(config.device))))
+    if config.agent.warmup_actions is None:  # else what the agent's paper does
+        config.agent.warmup_actions = used.get("warmup_actions",
+                                               AGENTS[config.agent.name].PAPER_WARMUP_ACTIONS)
     current = config_to_dict(config)
     if saved is not None:
         changed = config_differences(saved, current)

@@ -90,9 +90,14 @@ def test_td3_explores_with_clipped_gaussian_noise_and_evaluates_deterministicall
     obs = obs_vector()
     mean = agent.act(obs, "eval")[0]
     assert np.array_equal(mean, agent.act(obs, "eval")[0])
-    for mode in ("explore", "warmup"):
-        noise = np.stack([agent.act(obs, mode)[0] for _ in range(2000)]) - mean
-        assert abs(noise.std() - 0.1) < 0.01 and abs(noise.mean()) < 0.01
+    noise = np.stack([agent.act(obs, "explore")[0] for _ in range(2000)]) - mean
+    assert abs(noise.std() - 0.1) < 0.01 and abs(noise.mean()) < 0.01
+    # Warm-up: uniform in [-1, 1], as Fujimoto et al.'s start steps; or the policy with its noise.
+    warmup = np.stack([agent.act(obs, "warmup")[0] for _ in range(2000)])
+    assert abs(warmup.std() - 3 ** -0.5) < 0.02 and abs(warmup.mean()) < 0.02
+    agent = tiny(TD3, warmup_actions="policy")
+    noise = np.stack([agent.act(obs, "warmup")[0] for _ in range(2000)]) - mean
+    assert abs(noise.std() - 0.1) < 0.01 and abs(noise.mean()) < 0.01
 
 
 def test_td3_target_uses_min_of_critics_and_clipped_smoothing_noise():

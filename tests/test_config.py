@@ -164,6 +164,38 @@ def test_a_field_the_agent_does_not_read_is_refused_naming_its_readers():
         validate(config)
 
 
+def test_warmup_actions_follow_each_agents_paper_and_a_resumed_run_keeps_its_own(tmp_path):
+    import json
+
+    from gac_dmc.agents import make_agent
+    from gac_dmc.workdir import prepare_workdir
+
+    def started(name, workdir, **agent):
+        config = base_config()
+        config.device, config.agent.name = "cpu", name
+        config.agent.update(agent)
+        paths, lock = prepare_workdir(config, str(tmp_path / workdir), allow_config_change=False)
+        lock.close()
+        return config.agent.warmup_actions, json.loads(open(paths.config).read())
+
+    assert base_config().agent.warmup_actions is None
+    for name, paper in (("gac", "policy"), ("sac", "policy"), ("oac", "policy"),
+                        ("td3", "uniform"), ("rrs", "uniform")):
+        config = base_config()
+        config.agent.name = name
+        validate(config)
+        assert make_agent(config.agent, 4, 2, device="cpu", seed=0).warmup_actions == paper
+        used, saved = started(name, name)
+        assert used == saved["agent"]["warmup_actions"] == paper
+    assert started("td3", "td3_policy", warmup_actions="policy")[0] == "policy"
+    assert started("td3", "td3_policy")[0] == "policy"  # resumed: as it began
+    # A run saved before the field existed warmed up with the policy, TD3 too.
+    saved = json.loads(open(tmp_path / "td3" / "config.json").read())
+    del saved["agent"]["warmup_actions"]
+    (tmp_path / "td3" / "config.json").write_text(json.dumps(saved))
+    assert started("td3", "td3")[0] == "policy"
+
+
 def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp_path):
     import json
 

@@ -19,8 +19,9 @@ SIMBA = {"warmup_actions": "uniform", "init": "orthogonal", "log_std_squash": "t
 
 def test_defaults_are_the_authors_settings():
     a = base_config().agent
-    assert (a.warmup_actions, a.init, a.log_std_squash, a.update_order, a.temperature_loss) == (
-        "policy", "default", "clip", "rlkit", "log_alpha")
+    assert (a.init, a.log_std_squash, a.update_order, a.temperature_loss) == (
+        "default", "clip", "rlkit", "log_alpha")
+    assert tiny(SAC).warmup_actions == "policy"  # the authors' rlkit code warms up with it
     assert (a.log_std_min, a.log_std_max) == (-20.0, 2.0)
     head = tiny(SAC).actor.net[-1]
     assert head.weight.abs().max() <= 1e-3 and head.bias.abs().max() <= 1e-3  # rlkit's head

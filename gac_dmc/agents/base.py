@@ -53,14 +53,18 @@ def n_step_fold(reward: torch.Tensor, discount: torch.Tensor, next_obs: torch.Te
 class ActorCritic:
     """The parts SAC and TD3 share; subclasses add their losses, update and acting."""
 
+    # Warm-up actions as the agent's own paper acts before learning (config agent.warmup_actions
+    # None): the policy, as the authors' rlkit code does for every agent it runs.
+    PAPER_WARMUP_ACTIONS = "policy"
+
     def __init__(self, make_actor: Callable[[], nn.Module], make_critic: Callable[[], Critic], *,
                  obs_dim: int, actor_lr: float, critic_lr: float, gamma: float, tau: float,
                  device: str, seed: int, bf16: bool = False, normalize_obs: bool = False,
-                 warmup_actions: str = "policy", weight_decay: float = 0.0,
+                 warmup_actions: str | None = None, weight_decay: float = 0.0,
                  target_init: str = "copy"):
         self.device = torch.device(device)
         self.bf16 = bf16
-        self.warmup_actions = warmup_actions
+        self.warmup_actions = warmup_actions or self.PAPER_WARMUP_ACTIONS
         self.gamma, self.tau = gamma, tau
         self._make_actor, self._make_critic = make_actor, make_critic
         self.target_init = target_init

@@ -17,6 +17,10 @@ from gac_dmc.networks import Critic, DeterministicActor
 class TD3(ActorCritic):
     """TD3; RRS overrides `td_target` and `actor_q`, which critic the actor follows."""
 
+    # Fujimoto et al. act uniformly at random before learning: a deterministic actor at its
+    # initialisation outputs about 0, and its exploration noise alone covers little of [-1, 1].
+    PAPER_WARMUP_ACTIONS = "uniform"
+
     def __init__(self, obs_dim: int, act_dim: int, *, hidden_dims: Sequence[int] = (256, 256),
                  num_critics: int = 2, actor_lr: float = 3e-4, critic_lr: float = 3e-4,
                  gamma: float = 0.99, tau: float = 5e-3, policy_noise: float = 0.2,
