@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import subprocess
 import sys
 
@@ -167,9 +168,18 @@ def record(head: str) -> int:
 
 
 def run_grid() -> None:
-    """Runs the sweep, appending evaluations to the CSV while it goes and once it has ended."""
+    """Runs the sweep, appending evaluations to the CSV while it goes and once it has ended.
+    SIGTERM or SIGINT is passed to the sweep, which stops its runs; what they scored is kept."""
     head = commit()
     sweep = subprocess.Popen(sweep_command(), cwd=REPO)
+    stop: list[int] = []
+
+    def pass_on(signum: int, frame: object) -> None:
+        stop.append(signum)
+        sweep.send_signal(signum)
+
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, pass_on)
     while True:
         try:
             code = sweep.wait(timeout=_POLL_SECONDS)
@@ -180,7 +190,11 @@ def run_grid() -> None:
             except (results.ResultsError, ConfigError, RowsError) as e:  # the runs go on
                 print(f"bench/learning.py: cannot record yet: {e}", file=sys.stderr, flush=True)
     added = record(head)
-    print(f"recorded {added} new evaluations in {_RESULTS.value}")
+    print(f"recorded {added} new evaluations in {_RESULTS.value}", flush=True)
+    if stop:
+        print(f"bench/learning.py: stopped by {signal.Signals(stop[0]).name}; rerun the same "
+              "command to resume", file=sys.stderr)
+        sys.exit(128 + stop[0])
     if code:
         print(f"sweep exited with {code}; the table shows what has finished", file=sys.stderr)
 

@@ -6,6 +6,8 @@ Two ways a Slurm job is interrupted, both ending in a resume from the trainer's 
   submitit to requeue this job.
 - On preemption, `scontrol requeue` or `scancel`, Slurm sends SIGTERM to every process of the job:
   the trainer saves and exits with 143, and the job ends with one line; Slurm requeues it or not.
+  A SIGTERM to the job's own process alone (a local sweep that is stopping) is passed on to the
+  trainer, with the same end.
 """
 
 from __future__ import annotations
@@ -48,6 +50,7 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
         with open_append(os.path.join(self.workdir, "eval", "evaluator.log")) as log:
             _CHILDREN["eval"] = subprocess.Popen(self.eval_command, stdout=log, stderr=log,
                                                  preexec_fn=_ignore_usr2)
+        signal.signal(signal.SIGTERM, _pass_sigterm_to_the_trainer)  # submitit's ignores it
         _CHILDREN["train"] = subprocess.Popen(self.train_command, preexec_fn=_ignore_usr2)
         code = _CHILDREN["train"].wait()
         if code in _SIGTERM_EXIT:
@@ -69,6 +72,12 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
         """Lets the trainer save, then asks submitit to requeue this job."""
         _stop(("train", "eval"), max(self.signal_delay_s - _REQUEUE_MARGIN_S, 1))
         return super().checkpoint(*args, **kwargs)
+
+
+def _pass_sigterm_to_the_trainer(signum: int, frame: object) -> None:
+    proc = _CHILDREN.get("train")
+    if proc is not None and not _exited(proc):
+        proc.send_signal(signal.SIGTERM)
 
 
 def _exited(proc: subprocess.Popen) -> bool:

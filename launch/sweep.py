@@ -10,9 +10,11 @@ Arguments of the form --config.<field>=<value> are passed to every trainer.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import shlex
+import signal
 import sys
 import time
 from typing import TYPE_CHECKING
@@ -238,14 +240,28 @@ def submit_slurm(executor: submitit.SlurmExecutor, folder: str, runs: list[Run],
 
 
 def run_local(executor, runs: list[Run], max_parallel: int) -> int:
-    """Keeps at most `max_parallel` jobs running until all end; returns the number that failed."""
+    """Keeps at most `max_parallel` jobs running until all end; returns the number that failed.
+    SIGTERM or SIGINT stops the running jobs (their trainers save) and ends the sweep with 128 +
+    the signal once they have ended."""
     queue, running, failed = list(runs), {}, 0
+    stop: list[int] = []  # the signals received; acted on here, outside the handler
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(signum, lambda received, frame: stop.append(received))
+    stopping = False
     while queue or running:
-        while queue and len(running) < max_parallel:
+        while queue and len(running) < max_parallel and not stop:
             run = queue.pop(0)
             job = executor.submit(make_job(run))
             running[job] = run
             print(f"started {run.workdir} (job {job.job_id})", flush=True)
+        if stop and not stopping:
+            print(f"sweep: {signal.Signals(stop[0]).name}: stopping the {len(running)} running "
+                  f"jobs, whose trainers save; {len(queue)} runs not started", file=sys.stderr,
+                  flush=True)
+            for job in running:  # a local job's id is its process's pid
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(int(job.job_id), signal.SIGTERM)
+            queue, stopping = [], True
         time.sleep(1.0)
         for job in [j for j in running if j.done()]:
             run = running.pop(job)
@@ -256,6 +272,10 @@ def run_local(executor, runs: list[Run], max_parallel: int) -> int:
                 failed += 1
                 print(f"FAILED {run.workdir}: {str(e).strip().splitlines()[-1]} "
                       f"(log: {job.paths.stderr})", file=sys.stderr, flush=True)
+    if stop:
+        print(f"sweep: stopped by {signal.Signals(stop[0]).name}; rerun the same command to "
+              "resume", file=sys.stderr, flush=True)
+        sys.exit(128 + stop[0])
     return failed
 
 

@@ -1,12 +1,17 @@
 import json
 import os
+import signal
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
 
-from conftest import HANG_GUARD_S, REPO, run_module
+from conftest import HANG_GUARD_S, REPO, TINY, run_module
+from gac_dmc.checkpointing import finalized_steps
+from gac_dmc.metrics import read_rows
+from gac_dmc.workdir import RunPaths, acquire_lock
 
 sys.path.insert(0, os.path.join(REPO, "bench"))
 import learning_table as learning  # noqa: E402  (flag-free: bench/learning.py defines --config)
@@ -207,6 +212,33 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "is not a results CSV" in proc.stderr.strip().splitlines()[-1]
+
+
+@pytest.mark.slow
+def test_a_stopped_grid_stops_its_runs_and_keeps_what_they_scored(tmp_path):
+    root, csv_path = tmp_path / "runs", tmp_path / "learning.csv"
+    run = RunPaths(str(root / "walker-walk" / "gac" / "seed0"))
+    tiny = [f"--override={o}" for o in TINY if "interval" not in o and "num_env_steps" not in o]
+    proc = subprocess.Popen(
+        [sys.executable, os.path.join(REPO, "bench", "learning.py"), "--tasks=walker-walk",
+         "--agents=gac", "--seeds=0", "--env_steps=20000", "--eval_interval=400", *tiny,
+         f"--root={root}", f"--results={csv_path}", f"--training_results={tmp_path / 't.csv'}",
+         f"--first_reward_results={tmp_path / 'f.csv'}", "--commit=abc"],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + HANG_GUARD_S
+    while not finalized_steps(run.checkpoints):  # stopped long before its budget
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)  # to the grid's driver alone
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == ("bench/learning.py: stopped by SIGTERM; rerun the "
+                                            "same command to resume")
+    assert not os.path.exists(run.done) and os.path.exists(os.path.join(run.root, "trainer.lock"))
+    scored = [r["step"] for r in read_rows(run.eval_scores) if r["status"] == "ok"]
+    recorded = open(csv_path).read().splitlines()[1:] if os.path.exists(csv_path) else []
+    assert [int(line.split(",")[5]) for line in recorded] == scored
+    acquire_lock(os.path.join(run.root, "trainer.lock")).close()  # no trainer holds it
 
 
 def test_versus_agent_sets_a_baselines_own_variant_against_gac(tmp_path):

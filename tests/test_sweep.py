@@ -88,17 +88,45 @@ def test_bad_sweep_input_is_one_line(tmp_path):
     assert not (tmp_path / "s").exists()
 
 
-def test_local_sweep_survives_a_kill_then_finishes_and_a_rerun_does_nothing(tmp_path):
-    root = tmp_path / "sweep"
-    runs = [RunPaths(str(root / "walker-walk" / agent / "seed0")) for agent in ("gac", "sac")]
+def _job_processes(root):
+    """The pids of processes whose command line names a run folder under `root`."""
+    pids = []
+    for pid in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if str(root).encode() in f.read():
+                    pids.append(int(pid))
+        except OSError:  # it ended while we looked
+            pass
+    return pids
+
+
+def _sweep_until(root, runs, step):
+    """A sweep of `runs`, returned once each has a checkpoint at `step` or later."""
     proc = subprocess.Popen(sweep_command(root), cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + HANG_GUARD_S
-    while not all(finalized_steps(r.checkpoints) for r in runs):
-        assert proc.poll() is None, proc.stderr.read().decode()
+    while not all(max(finalized_steps(r.checkpoints), default=-1) >= step for r in runs):
+        assert proc.poll() is None, proc.stderr.read()
         assert time.monotonic() < deadline
         time.sleep(0.05)
-    os.killpg(proc.pid, signal.SIGKILL)  # the sweep, its jobs, trainers and evaluators at once
+    return proc
+
+
+def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_nothing(tmp_path):
+    root = tmp_path / "sweep"
+    runs = [RunPaths(str(root / "walker-walk" / agent / "seed0")) for agent in ("gac", "sac")]
+    # SIGTERM to the sweep alone: it stops its jobs, whose trainers save, and then itself.
+    proc = _sweep_until(root, runs, 400)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err
+    assert err.strip().splitlines()[-1] == ("sweep: stopped by SIGTERM; rerun the same command "
+                                            "to resume")
+    assert not _job_processes(root) and not any(os.path.exists(r.done) for r in runs)
+    # Then SIGKILL to the sweep, its jobs, trainers and evaluators at once.
+    proc = _sweep_until(root, runs, 800)
+    os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not any(os.path.exists(r.done) for r in runs)
 
