@@ -60,7 +60,7 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
 
 
 def run_app(main: Callable[[list[str]], None], prog: str,
-        flags_parser: Callable[[list[str]], list[str]] | None = None) -> None:
+            flags_parser: Callable[[list[str]], list[str]] | None = None) -> None:
     """absl's app.run with one-line flag errors; a reader of stdout that stops early (`| head`)
     ends the program with status 1 and no traceback."""
 

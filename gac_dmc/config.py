@@ -92,13 +92,12 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     # code; configs/simba_settings.py switches them all. Warm-up acts with the initial policy
     # (policy) or uniformly at random (uniform); None: as the agent's own paper does, uniform for
     # td3 and rrs (TD3's start steps), policy for gac, sac and oac (the authors' rlkit code).
-    # Weights: PyTorch's default init, the Gaussian
-    # actor's output layer U(+-1e-3) as rlkit's (default); orthogonal, gain sqrt(2) in hidden and 1
-    # in output layers, zero biases (orthogonal; also in residual blocks, where SimBa's own
-    # residual networks use He-normal instead); or the authors' rlkit init (rlkit): hidden weights
-    # U(+-1/sqrt(n)) with n the layer's output width (rlkit's fanin_init reads torch's [out, in]
-    # weight), biases 0.1, output layers U(+-3e-3) (critics, TD3's actor) and U(+-1e-3) (the
-    # Gaussian actor).
+    # Weights: PyTorch's default init, the Gaussian actor's output layer U(+-1e-3) as rlkit's
+    # (default); orthogonal, gain sqrt(2) in hidden and 1 in output layers, zero biases
+    # (orthogonal; also in residual blocks, where SimBa's own residual networks use He-normal
+    # instead); or the authors' rlkit init (rlkit): hidden weights U(+-1/sqrt(n)) with n the
+    # layer's output width (rlkit's fanin_init reads torch's [out, in] weight), biases 0.1, output
+    # layers U(+-3e-3) (critics, TD3's actor) and U(+-1e-3) (the Gaussian actor).
     a.warmup_actions = ml_collections.FieldReference(None, field_type=str)
     a.init = "default"
     # Target critics start as copies of the online ones (copy) or, as the authors' rlkit builds
