@@ -5,6 +5,7 @@ decoupled weight decay."""
 from __future__ import annotations
 
 import copy
+import functools
 from typing import Any, Callable
 
 import numpy as np
@@ -74,8 +75,7 @@ class ActorCritic:
             self.critic = make_critic().to(self.device)
             target = self.fresh_target(self.critic)
         self.critic_target = target.to(self.device).requires_grad_(False)
-        self.actor_opt = self.adam(self.actor.parameters(), actor_lr, weight_decay)
-        self.critic_opt = self.adam(self.critic.parameters(), critic_lr, weight_decay)
+        self.actor_lr, self.critic_lr, self.weight_decay = actor_lr, critic_lr, weight_decay
         self.generator = torch.Generator(self.device)
         self.generator.manual_seed(seed + 1)
         self.obs_norm = RunningNorm(obs_dim) if normalize_obs else None
@@ -118,6 +118,16 @@ class ActorCritic:
             self.critic_target.load_state_dict(self.fresh_target(self.critic).state_dict())
         for opt in (self.actor_opt, self.critic_opt):
             opt.state.clear()
+
+    # Optimizers are built on first use: an agent that only acts (the evaluator) never loads
+    # torch.optim, which imports torch's compiler stack (about a second at every start).
+    @functools.cached_property
+    def actor_opt(self) -> torch.optim.Optimizer:
+        return self.adam(self.actor.parameters(), self.actor_lr, self.weight_decay)
+
+    @functools.cached_property
+    def critic_opt(self) -> torch.optim.Optimizer:
+        return self.adam(self.critic.parameters(), self.critic_lr, self.weight_decay)
 
     def adam(self, params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
         """Adam, or AdamW (decoupled decay, as SimBa trains) where weight_decay > 0."""

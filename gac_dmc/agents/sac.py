@@ -8,6 +8,7 @@ the critic with the new actor and temperature.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Sequence
 
 import numpy as np
@@ -46,7 +47,11 @@ class SAC(ActorCritic):
         self.target_entropy = float(-act_dim if target_entropy is None else target_entropy)
         self.log_alpha = torch.tensor(float(np.log(init_alpha)), device=self.device,
                                       requires_grad=True)
-        self.alpha_opt = self.adam([self.log_alpha], alpha_lr)
+        self.alpha_lr = alpha_lr
+
+    @functools.cached_property
+    def alpha_opt(self) -> torch.optim.Optimizer:
+        return self.adam([self.log_alpha], self.alpha_lr)
 
     # ---- acting ----------------------------------------------------------------------------
     @torch.inference_mode()
