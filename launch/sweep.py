@@ -265,6 +265,10 @@ def run_local(executor, runs: list[Run], max_parallel: int) -> int:
         time.sleep(1.0)
         for job in [j for j in running if j.done()]:
             run = running.pop(job)
+            if stopping and run_status(run.workdir).state != "done":
+                # not job.result(), which waits for a result that a stopped job never writes
+                print(f"stopped {run.workdir}; it resumes when the sweep runs again", flush=True)
+                continue
             try:
                 job.result()
                 print(f"finished {run.workdir}", flush=True)
