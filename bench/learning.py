@@ -244,8 +244,8 @@ def main(argv: list[str]) -> None:
         other = f"{_VERSUS_AGENT.value} of" if _VERSUS_AGENT.value else "itself in"
         print(f"\nEach agent minus {other} variant {_VERSUS.value!r}, with 95% Welch "
               "intervals:\n")
-        print(differences(rows, tasks, [((a, variant()), (_VERSUS_AGENT.value or a, _VERSUS.value))
-                                        for a in agents], steps))
+        pairs = [((a, variant()), (_VERSUS_AGENT.value or a, _VERSUS.value)) for a in agents]
+        print(differences(rows, tasks, [(x, y) for x, y in pairs if x != y], steps))
 
 
 if __name__ == "__main__":

@@ -257,6 +257,11 @@ def test_versus_agent_sets_a_baselines_own_variant_against_gac(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "Each agent minus gac of variant 'base'" in proc.stdout
     assert "| rrs (scaled) - gac (base) |" in proc.stdout and "| cheetah-run | -70.0 [" in proc.stdout
+    both = [*command[:4], "--agents=gac,rrs", "--seeds=0-1", "--variant=base", *command[7:]]
+    proc = subprocess.run([*both, "--versus=base", "--versus_agent=gac"], capture_output=True,
+                          text=True, cwd=REPO, timeout=HANG_GUARD_S)
+    assert proc.returncode == 0 and "| rrs (base) - gac (base) |" in proc.stdout, proc.stderr
+    assert "gac (base) - gac (base)" not in proc.stdout  # no column of GAC minus itself
     proc = subprocess.run([*command, "--versus_agent=gac"], capture_output=True, text=True,
                           cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0
