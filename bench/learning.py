@@ -23,6 +23,7 @@ from absl import flags
 from gac_dmc import results
 from gac_dmc.cli import parse_seeds, run_app
 from gac_dmc.config import ConfigError, read_saved
+from gac_dmc.envs import published_task
 from gac_dmc.metrics import RowsError
 from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
                             table)
@@ -219,7 +220,8 @@ def main(argv: list[str]) -> None:
             benchmark=_BENCHMARK.value, seed=parse_seeds(_SEEDS.value))
     except (results.ResultsError, ConfigError, RowsError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
-    steps, tasks, agents = _ENV_STEPS.value, _TASKS.value, _AGENTS.value
+    steps, agents = _ENV_STEPS.value, _AGENTS.value
+    tasks = [published_task(t) for t in _TASKS.value]  # as the rows and anchors spell them
     anchors = read_anchors(_ANCHORS.value, steps)
     print(f"Final evaluation return at {steps} env steps ({_RESULTS.value}, variant "
           f"{variant()!r}; ours: mean ± population std over seeds (n: each seed); published: "

@@ -12,6 +12,7 @@ import os
 from typing import Iterable
 
 from gac_dmc.config import complete_saved, read_saved
+from gac_dmc.envs import published_task
 from gac_dmc.metrics import read_rows, score_row_problem, train_row_problem
 from gac_dmc.workdir import RunPaths
 
@@ -96,21 +97,18 @@ def load_groups(paths: list[str], variants: list[str] | None = None,
     for source in sources:
         for task, labels in source.items():
             for label, curves in labels.items():
-                groups[task][label] += curves
+                groups[published_task(task)][label] += curves  # either spelling: one group
     return groups
 
 
 def read_anchors(path: str) -> Anchors:
-    """Published returns (../shared/anchors/dmc_returns.csv columns) by task and agent, each task
-    under both of its spellings (finger-turn-hard and dm_control's finger-turn_hard)."""
+    """Published returns (../shared/anchors/dmc_returns.csv columns) by task (its published_task
+    spelling) and agent."""
     anchors: Anchors = {}
     with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            anchors.setdefault(row["task"], {}).setdefault(row["agent"], []).append(
+            by_agent = anchors.setdefault(published_task(row["task"]), {})
+            by_agent.setdefault(row["agent"], []).append(
                 (int(row["env_steps"]), float(row["mean_return"]), float(row["std_return"]),
                  int(row["n_seeds"])))
-    for task in list(anchors):
-        domain, _, name = task.partition("-")
-        for spelling in (name.replace("-", "_"), name.replace("_", "-")):
-            anchors.setdefault(f"{domain}-{spelling}", anchors[task])
     return anchors

@@ -44,14 +44,19 @@ def suite_tasks() -> list[str]:
     return [f"{domain}-{task}" for domain, task in _suite().ALL_TASKS]
 
 
-def suite_task(task: str) -> tuple[str, str]:
-    """The (domain, task) that dm_control loads for a "domain-task" name. The task part may write
-    dm_control's underscores as hyphens, as papers and published results do: finger-turn-hard is
-    finger-turn_hard."""
+def published_task(task: str) -> str:
+    """finger-turn_hard -> finger-turn-hard: the one spelling of a task in results, plots and
+    anchors, with hyphens where dm_control writes underscores, as papers do."""
     domain, _, name = task.partition("-")
-    for candidate in (name, name.replace("-", "_")):
-        if (domain, candidate) in _suite().ALL_TASKS:
-            return domain, candidate
+    return f"{domain}-{name.replace('_', '-')}"
+
+
+def suite_task(task: str) -> tuple[str, str]:
+    """The (domain, task) that dm_control loads for a "domain-task" name, in either spelling:
+    finger-turn-hard is finger-turn_hard."""
+    for domain, name in _suite().ALL_TASKS:
+        if published_task(f"{domain}-{name}") == published_task(task):
+            return domain, name
     raise ValueError(f"unknown task {task!r}; valid tasks: {', '.join(suite_tasks())}")
 
 

@@ -13,6 +13,7 @@ import os
 from typing import Any, Iterable
 
 from gac_dmc.config import read_saved
+from gac_dmc.envs import published_task
 from gac_dmc.metrics import read_rows, score_row_problem, train_row_problem
 from gac_dmc.workdir import RunPaths, read_json
 
@@ -94,8 +95,9 @@ def run_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[di
     config = read_saved(paths.config)
     scores = sorted((r for r in read_rows(paths.eval_scores, score_row_problem) if r["status"] == "ok"),
                     key=lambda r: r["step"])
-    return [{"benchmark": benchmark, "task": config["task"], "agent": config["agent"]["name"],
-             "variant": variant, "seed": int(config["seed"]), "env_steps": int(r["step"]),
+    return [{"benchmark": benchmark, "task": published_task(config["task"]),
+             "agent": config["agent"]["name"], "variant": variant, "seed": int(config["seed"]),
+             "env_steps": int(r["step"]),
              "eval_return": float(r["return_mean"]), "eval_return_std": float(r["return_std"]),
              "num_episodes": int(r["num_episodes"]), "commit": commit} for r in scores]
 
@@ -120,7 +122,7 @@ def train_rows(workdir: str, benchmark: str, variant: str, commit: str) -> list[
         for metric in TRAIN_METRICS:
             values = [r[metric] for r in window if isinstance(r.get(metric), (int, float))]
             means[metric] = sum(values) / len(values) if values else None
-        rows.append({"benchmark": benchmark, "task": config["task"],
+        rows.append({"benchmark": benchmark, "task": published_task(config["task"]),
                      "agent": config["agent"]["name"], "variant": variant,
                      "seed": int(config["seed"]), "env_steps": step, "episodes": len(window),
                      **means, "commit": commit})
@@ -143,8 +145,9 @@ def first_reward_rows(workdir: str, benchmark: str, variant: str,
     except (ValueError, TypeError, KeyError) as e:
         raise ResultsError(f"{paths.first_reward} is not a first-reward record ({e!r}); restore "
                            "it from the run, or delete it to record no row for the run") from None
-    return [{"benchmark": benchmark, "task": config["task"], "agent": config["agent"]["name"],
-             "variant": variant, "seed": int(config["seed"]), **seen, "commit": commit}]
+    return [{"benchmark": benchmark, "task": published_task(config["task"]),
+             "agent": config["agent"]["name"], "variant": variant, "seed": int(config["seed"]),
+             **seen, "commit": commit}]
 
 
 def _key(row: dict[str, Any], key: tuple[str, ...] = KEY) -> tuple:

@@ -75,12 +75,22 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
             table.stderr
 
 
-def test_anchors_are_found_under_either_spelling_of_a_task(tmp_path):
+def test_either_spelling_of_a_task_is_one_task_in_rows_groups_and_anchors(tmp_path):
+    from gac_dmc import results
+    from gac_dmc.curves import load_groups
+
     path = tmp_path / "anchors.csv"
     path.write_text("source,agent,task,env_steps,mean_return,std_return,n_seeds\n"
-                    "x,sac,finger-turn-hard,100000,266.0,131.8,10\n")
+                    "x,sac,finger-turn-hard,100000,266.0,131.8,10\n"
+                    "x,bro,finger-turn_hard,100000,500.0,10.0,10\n")
     anchors = learning.read_anchors(str(path), 100000)
-    assert anchors["finger-turn_hard"] == anchors["finger-turn-hard"] == {"sac": (266.0, 131.8, 10)}
+    assert anchors == {"finger-turn-hard": {"sac": (266.0, 131.8, 10), "bro": (500.0, 10.0, 10)}}
+    for seed, task in enumerate(("finger-turn_hard", "finger-turn-hard")):
+        _fake_run(tmp_path / "runs" / f"seed{seed}", task, "gac", seed, [(0, 1.0 + seed)])
+        rows = results.run_rows(str(tmp_path / "runs" / f"seed{seed}"), "learning", "base", "abc")
+        assert [r["task"] for r in rows] == ["finger-turn-hard"]
+    groups = load_groups([str(tmp_path / "runs")])
+    assert list(groups) == ["finger-turn-hard"] and len(groups["finger-turn-hard"]["gac"]) == 2
 
 
 def test_anchor_comparison_is_welchs_interval():
