@@ -23,7 +23,9 @@ import submitit
 from gac_dmc.workdir import open_append
 
 _CHILDREN: dict[str, subprocess.Popen] = {}  # live processes of this job; never pickled
-_SIGTERM_EXIT = (128 + signal.SIGTERM, -signal.SIGTERM)  # saved and exited, or killed before
+# The trainer's exit on SIGTERM or SIGINT (Ctrl-C): saved and exited, or killed before.
+_STOPPED_BY = {code: sig.name for sig in (signal.SIGTERM, signal.SIGINT)
+               for code in (128 + sig, -sig)}
 # Of the warning window, what is left after the trainer's save: pickling and requeueing the job.
 _REQUEUE_MARGIN_S = 20
 _EVAL_STOP_S = 20  # the evaluator saves nothing; it only finishes the line it writes
@@ -50,23 +52,28 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
         with open_append(os.path.join(self.workdir, "eval", "evaluator.log")) as log:
             _CHILDREN["eval"] = subprocess.Popen(self.eval_command, stdout=log, stderr=log,
                                                  preexec_fn=_ignore_usr2)
-        signal.signal(signal.SIGTERM, _pass_sigterm_to_the_trainer)  # submitit's ignores it
-        _CHILDREN["train"] = subprocess.Popen(self.train_command, preexec_fn=_ignore_usr2)
-        code = _CHILDREN["train"].wait()
-        if code in _SIGTERM_EXIT:
-            _stop(("eval",), _EVAL_STOP_S)
-            # SystemExit, not an exception: no traceback and no error result for the sweep.
-            sys.exit(f"gac_dmc: the trainer in {self.workdir} was stopped by SIGTERM (a "
-                     "preemption, requeue or cancel of this job); it resumes from its newest "
-                     "checkpoint when the job or the sweep runs again")
-        if code != 0:
-            _stop(("eval",), _EVAL_STOP_S)
-            raise RuntimeError(f"trainer in {self.workdir} exited with code {code}")
-        code = _CHILDREN["eval"].wait()  # it stops by itself once DONE is there and all are scored
-        if code != 0:
-            raise RuntimeError(f"evaluator in {self.workdir} exited with code {code}; see "
-                               f"{self.workdir}/eval/evaluator.log")
-        return self.workdir
+        # submitit's own handler ignores a SIGTERM to this process alone; it is the trainer's.
+        previous = signal.signal(signal.SIGTERM, _pass_sigterm_to_the_trainer)
+        try:
+            _CHILDREN["train"] = subprocess.Popen(self.train_command, preexec_fn=_ignore_usr2)
+            code = _CHILDREN["train"].wait()
+            if code in _STOPPED_BY:
+                _stop(("eval",), _EVAL_STOP_S)
+                # SystemExit, not an exception: no traceback and no error result for the sweep.
+                sys.exit(f"gac_dmc: the trainer in {self.workdir} was stopped by "
+                         f"{_STOPPED_BY[code]} (a preemption, requeue or cancel of this job, or "
+                         "Ctrl-C); it resumes from its newest checkpoint when the job or the "
+                         "sweep runs again")
+            if code != 0:
+                _stop(("eval",), _EVAL_STOP_S)
+                raise RuntimeError(f"trainer in {self.workdir} exited with code {code}")
+            code = _CHILDREN["eval"].wait()  # it stops once DONE is there and all are scored
+            if code != 0:
+                raise RuntimeError(f"evaluator in {self.workdir} exited with code {code}; see "
+                                   f"{self.workdir}/eval/evaluator.log")
+            return self.workdir
+        finally:
+            signal.signal(signal.SIGTERM, previous)
 
     def checkpoint(self, *args, **kwargs) -> submitit.helpers.DelayedSubmission:
         """Lets the trainer save, then asks submitit to requeue this job."""

@@ -44,14 +44,18 @@ def test_stop_in_a_signal_handler_sees_the_child_exit_while_the_main_thread_wait
     assert "did not stop" not in capfd.readouterr().err
 
 
-def test_a_trainer_stopped_by_sigterm_ends_the_job_in_one_line_and_stops_the_evaluator(tmp_path):
-    saved_and_exited = [sys.executable, "-c", "raise SystemExit(143)"]
+@pytest.mark.parametrize("code, name", [(143, "SIGTERM"), (130, "SIGINT")])
+def test_a_trainer_stopped_by_a_signal_ends_the_job_in_one_line_and_stops_the_evaluator(
+        tmp_path, code, name):
+    saved_and_exited = [sys.executable, "-c", f"raise SystemExit({code})"]
     job = run_job.TrainAndEvaluate(saved_and_exited, SLEEPER, str(tmp_path))
+    handler = signal.getsignal(signal.SIGTERM)
     with pytest.raises(SystemExit) as stop:
         job()
     message = str(stop.value.code)
-    assert "was stopped by SIGTERM" in message and "\n" not in message
+    assert f"was stopped by {name}" in message and "\n" not in message
     assert run_job._CHILDREN["eval"].wait() == -signal.SIGTERM
+    assert signal.getsignal(signal.SIGTERM) is handler  # the job's own is gone with it
 
 
 def test_any_other_trainer_failure_is_an_error_and_stops_the_evaluator(tmp_path):
