@@ -4,11 +4,19 @@ from __future__ import annotations
 
 
 def resolve_device(name: str) -> str:
-    """config.device as a torch device: auto is cuda when a GPU is visible, else cpu."""
+    """config.device as a torch device: auto is cuda when a GPU is visible, else cpu; cuda where
+    torch has no GPU is a ConfigError that says why."""
     import torch
+
+    from gac_dmc.config import ConfigError
 
     if name == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        why = ("this torch is a CPU build" if torch.version.cuda is None else
+               "torch sees no CUDA GPU")
+        raise ConfigError(f"config.device=cuda, but {why}; use --config.device=auto (a GPU when "
+                          "one is visible) or --config.device=cpu")
     return name
 
 

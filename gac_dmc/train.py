@@ -21,6 +21,7 @@ from ml_collections import ConfigDict, config_flags
 
 from gac_dmc.cli import run_app, unknown_field_message
 from gac_dmc.config import ConfigError, config_to_dict, validate
+from gac_dmc.device import resolve_device
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.progress import RemainingTime
@@ -62,7 +63,6 @@ class Trainer:
         from gac_dmc import rng
         from gac_dmc.agents import make_agent
         from gac_dmc.checkpointing import CheckpointStore
-        from gac_dmc.device import resolve_device
         from gac_dmc.envs import make_env
         from gac_dmc.replay import ReplayBuffer
 
@@ -378,6 +378,7 @@ def main(argv: list[str]) -> None:
         sys.exit("gac_dmc.train: error: " + " ".join(str(e).split()))
     try:
         validate(config)
+        resolve_device(config.device)  # here, not on a sweep's submitting host, which may lack it
         paths, _lock = prepare_workdir(config, flags.FLAGS.workdir or default_workdir(config),
                                        flags.FLAGS.allow_config_change)
     except (ConfigError, LockHeld, LinkInRunFolder) as e:

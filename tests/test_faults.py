@@ -12,6 +12,7 @@ import sys
 import imageio.v2 as imageio
 import numpy as np
 import pytest
+import torch
 
 from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
                       train_command)
@@ -275,6 +276,8 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
     # TINY gives hidden_dims=32,32 first: a second value would be joined to it, () ignored.
     (("--config.agent.hidden_dims=(16,)",), {}, "--config.agent.hidden_dims is given 2 times"),
     (("--config.agent.hidden_dims=()",), {}, "--config.agent.hidden_dims is given 2 times"),
+    pytest.param(("--config.device=cuda",), {}, "config.device=cuda, but ",
+                 marks=pytest.mark.skipif(torch.cuda.is_available(), reason="it has a GPU")),
 ])
 def test_bad_trainer_input_is_one_line_and_writes_nothing(tmp_path, args, env, message):
     workdir = tmp_path / "run"
