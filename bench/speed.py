@@ -29,7 +29,8 @@ from ml_collections import config_flags
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-_PARTS = flags.DEFINE_list("parts", ["learner", "end_to_end", "sb3", "memory"], "What to measure.")
+PARTS = ("learner", "end_to_end", "sb3", "memory")
+_PARTS = flags.DEFINE_list("parts", list(PARTS), "What to measure.")
 _TASKS = flags.DEFINE_list("tasks", ["humanoid-run", "walker-walk"], "Tasks for end-to-end runs.")
 _AGENTS = flags.DEFINE_list("agents", ["gac", "sac"], "Our agents to measure.")
 _THREADS = flags.DEFINE_integer("threads", 1, "torch threads (ours and SB3's).")
@@ -236,6 +237,10 @@ def median(values: list[float]) -> float:
 
 def main(argv: list[str]) -> None:
     del argv
+    unknown = sorted(set(_PARTS.value) - set(PARTS))
+    if unknown:
+        sys.exit(f"bench/speed.py: error: unknown --parts {', '.join(unknown)}; choose from "
+                 f"{', '.join(PARTS)}")
     import torch
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

@@ -267,6 +267,8 @@ def restore_path(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
     """Reads one checkpoint folder, from any store or copied from elsewhere, without pickle."""
     ocp = _ocp()
     path = os.path.abspath(path)
+    if not os.path.isdir(path):
+        raise CheckpointError(f"no checkpoint folder at {path}")
     if not os.path.isdir(os.path.join(path, "meta")):
         raise CheckpointError(f"{path} is not a gac_dmc checkpoint (no meta item)")
     try:
