@@ -23,7 +23,7 @@ import tempfile
 import time
 
 import numpy as np
-from absl import flags
+from absl import flags, logging
 import ml_collections
 from ml_collections import config_flags
 
@@ -151,12 +151,15 @@ def sb3_end_to_end(task: str) -> float:
     """Env steps/s of Stable-Baselines3 SAC at the same sizes, batch, update ratio and repeat."""
     import gymnasium as gym
     import torch
+
+    from gac_dmc.envs import suite_task
+    from gac_dmc.gl import select_mujoco_gl
+
+    select_mujoco_gl()  # before dm_control is imported, as the entry points do
     from dm_control import suite
     from shimmy import DmControlCompatibilityV0
     from stable_baselines3 import SAC as SB3SAC
     from stable_baselines3.common.callbacks import BaseCallback
-
-    from gac_dmc.envs import suite_task
 
     torch.set_num_threads(_THREADS.value)
     repeat = _REPEAT.value
@@ -237,6 +240,7 @@ def median(values: list[float]) -> float:
 
 def main(argv: list[str]) -> None:
     del argv
+    logging.set_verbosity(logging.WARNING)  # dm_control's INFO lines would bury the results
     unknown = sorted(set(_PARTS.value) - set(PARTS))
     if unknown:
         sys.exit(f"bench/speed.py: error: unknown --parts {', '.join(unknown)}; choose from "
