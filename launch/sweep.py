@@ -240,9 +240,9 @@ def submit_slurm(executor: submitit.SlurmExecutor, folder: str, runs: list[Run],
 
 
 def run_local(executor, runs: list[Run], max_parallel: int) -> int:
-    """Keeps at most `max_parallel` jobs running until all end; returns the number that failed.
-    SIGTERM or SIGINT stops the running jobs (their trainers save) and ends the sweep with 128 +
-    the signal once they have ended."""
+    """Keeps at most `max_parallel` jobs running until all end; returns the number that failed
+    or were stopped. SIGTERM or SIGINT stops the running jobs (their trainers save) and ends the
+    sweep with 128 + the signal once they have ended."""
     queue, running, failed = list(runs), {}, 0
     stop: list[int] = []  # the signals received; acted on here, outside the handler
     for signum in (signal.SIGTERM, signal.SIGINT):
@@ -265,9 +265,12 @@ def run_local(executor, runs: list[Run], max_parallel: int) -> int:
         time.sleep(1.0)
         for job in [j for j in running if j.done()]:
             run = running.pop(job)
-            if stopping and run_status(run.workdir).state != "done":
-                # not job.result(), which waits for a result that a stopped job never writes
-                print(f"stopped {run.workdir}; it resumes when the sweep runs again", flush=True)
+            if not job.paths.result_pickle.exists():
+                # Its trainer was stopped by a signal and saved (or the job was killed); asking
+                # for its result would wait for one that never comes.
+                failed += not stopping
+                print(f"stopped {run.workdir}; it resumes when the sweep runs again (log: "
+                      f"{job.paths.stderr})", flush=True)
                 continue
             try:
                 job.result()
@@ -341,7 +344,8 @@ def main(argv: list[str]) -> None:
         sys.exit(f"sweep: error: {e}")
     failed = run_local(executor, todo, _MAX_PARALLEL.value or os.cpu_count() or 1)
     if failed:
-        sys.exit(f"sweep: {failed} of {len(todo)} runs failed; rerun the same command to resume")
+        sys.exit(f"sweep: {failed} of {len(todo)} runs did not finish; rerun the same command to "
+                 "resume")
 
 
 if __name__ == "__main__":
