@@ -5,6 +5,7 @@ from __future__ import annotations
 import collections
 import itertools
 import os
+import signal
 import sys
 from typing import Callable
 
@@ -61,18 +62,23 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
 
 def run_app(main: Callable[[list[str]], None], prog: str,
             flags_parser: Callable[[list[str]], list[str]] | None = None) -> None:
-    """absl's app.run with one-line flag errors; a reader of stdout that stops early (`| head`)
-    ends the program with status 1 and no traceback."""
+    """absl's app.run with one-line flag errors. A reader of stdout that stops early (`| head`)
+    ends the program with status 1, and Ctrl-C with 130 and one line, neither with a traceback;
+    what the program writes is atomic, so both leave only whole files behind."""
 
-    def until_the_reader_leaves(argv: list[str]) -> None:
+    def quietly(argv: list[str]) -> None:
         try:
             main(argv)
             sys.stdout.flush()
         except BrokenPipeError:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit flush too
             sys.exit(1)
+        except KeyboardInterrupt:
+            print(f"{prog}: stopped by SIGINT (Ctrl-C); what it wrote is whole; the same "
+                  "command goes on from there", file=sys.stderr)
+            sys.exit(128 + signal.SIGINT)
 
-    app.run(until_the_reader_leaves, flags_parser=flags_parser or one_line_flags_parser(prog))
+    app.run(quietly, flags_parser=flags_parser or one_line_flags_parser(prog))
 
 
 def parse_seeds(text: str) -> list[int]:

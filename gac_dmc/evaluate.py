@@ -8,10 +8,12 @@ folder>` scores one checkpoint from anywhere. Writes only `<workdir>/eval/` (see
 
 from __future__ import annotations
 
+import contextlib
 import os
+import signal
 import sys
 import time
-from typing import Any
+from typing import Any, Iterator
 
 from absl import flags, logging
 
@@ -60,6 +62,36 @@ class EvalError(RuntimeError):
     """The evaluator cannot start; the message says why and what to do."""
 
 
+class _CtrlC:
+    """Ctrl-C while an episode is scored takes effect at its next env step, never inside a GL
+    call or half-way through opening its video, so the unfinished video is removed and the GL
+    context freed; anywhere else, at once."""
+
+    deferring = False
+    pending = False
+
+    @classmethod
+    def handle(cls, signum: int, frame: object) -> None:
+        if not cls.deferring:
+            raise KeyboardInterrupt
+        cls.pending = True
+
+    @classmethod
+    def check(cls) -> None:
+        if cls.pending:
+            raise KeyboardInterrupt
+
+    @classmethod
+    @contextlib.contextmanager
+    def deferred(cls) -> Iterator[None]:
+        cls.deferring = True
+        try:
+            yield
+        finally:
+            cls.deferring = False
+        cls.check()
+
+
 def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, width: int = 0,
                 step: int = 0) -> tuple[float, int]:
     """One deterministic episode; returns (return, env steps) and feeds frames to `video`.
@@ -71,6 +103,7 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, wid
     if video is not None:
         video.add(render_frame(env.physics, height, width, camera_id))
     while not time_step.last():
+        _CtrlC.check()
         action, _ = agent.act(time_step.observation, "eval")
         time_step = env.step(action)
         total += float(time_step.reward)
@@ -98,21 +131,22 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
             raise ValueError(f"{path} expects {meta['obs_dim']} observations, {config['task']} "
                              f"gives {env.observation_spec().shape[0]}")
         video = None
-        if episode == 0 and video_path is not None:
-            video = Mp4Writer(video_path, _FPS.value or 1.0 / env.control_timestep())
-            set_render_quality(env.physics, _SAMPLES.value, _SHADOW_SIZE.value)
-        try:
-            ret, length = run_episode(env, agent, video, _CAMERA.value, _HEIGHT.value,
-                                      _WIDTH.value, step)
-        except BaseException:
+        with _CtrlC.deferred():
+            try:
+                if episode == 0 and video_path is not None:
+                    video = Mp4Writer(video_path, _FPS.value or 1.0 / env.control_timestep())
+                    set_render_quality(env.physics, _SAMPLES.value, _SHADOW_SIZE.value)
+                ret, length = run_episode(env, agent, video, _CAMERA.value, _HEIGHT.value,
+                                          _WIDTH.value, step)
+            except BaseException:
+                if video is not None:
+                    video.abort()
+                raise
+            finally:
+                env.physics.free()  # closes the GL context now, not in interpreter teardown
             if video is not None:
-                video.abort()
-            raise
-        finally:
-            env.physics.free()  # closes the GL context now, not in interpreter teardown
-        if video is not None:
-            video.close()
-            video_frames = video.frames
+                video.close()
+                video_frames = video.frames
         returns.append(ret)
         lengths.append(length)
     r = np.asarray(returns)
@@ -194,6 +228,7 @@ def main(argv: list[str]) -> None:
     if len(argv) > 1:
         sys.exit(f"gac_dmc.evaluate: error: unexpected arguments {argv[1:]}; use --flag=value")
     logging.set_verbosity(logging.WARNING)
+    signal.signal(signal.SIGINT, _CtrlC.handle)
     try:
         select_mujoco_gl()
     except GLConfigError as e:

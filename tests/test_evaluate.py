@@ -3,6 +3,7 @@
 import json
 import os
 import shutil
+import signal
 import subprocess
 import time
 
@@ -142,6 +143,25 @@ def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     assert not [n for n in os.listdir(os.path.join(out, "videos")) if "tmp" in n]
     atoms = _top_level_atoms(os.path.join(out, "videos", "800.mp4"))
     assert atoms.index("moov") < atoms.index("mdat")  # faststart: streams in a browser
+
+
+def test_ctrl_c_mid_video_is_one_line_and_leaves_no_partial_video(tiny_run, tmp_path):
+    out = tmp_path / "scored"
+    proc = subprocess.Popen(
+        evaluate_command(f"--checkpoint={tiny_run}/policy/800", f"--output_dir={out}",
+                         "--video_every=1", "--video_height=48", "--video_width=64", *CHEAP_VIDEO),
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + HANG_GUARD_S
+    while not (out / "videos").is_dir() or not os.listdir(out / "videos"):  # mid-video
+        assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+        time.sleep(0.02)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 128 + signal.SIGINT
+    assert err.strip().splitlines() == [
+        "gac_dmc.evaluate: stopped by SIGINT (Ctrl-C); what it wrote is whole; the same command "
+        "goes on from there"]
+    assert os.listdir(out / "videos") == [] and not (out / "scores.jsonl").exists()
 
 
 def _top_level_atoms(path: str) -> list[str]:
