@@ -22,7 +22,7 @@ from absl import flags
 
 from gac_dmc import results
 from gac_dmc.cli import parse_seeds, run_app
-from gac_dmc.config import ConfigError, read_saved
+from gac_dmc.config import ConfigError, read_saved, require_config_file
 from gac_dmc.envs import published_task
 from gac_dmc.metrics import RowsError
 from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
@@ -82,9 +82,8 @@ def overrides() -> tuple[str, ...]:
 
     if any(o.startswith("--config.agent.bf16=") for o in _EXTRA.value):
         return tuple(_EXTRA.value)
+    require_config_file("config", _CONFIG.value)
     path, _, arg = _CONFIG.value.partition(":")
-    if not os.path.isfile(path):
-        raise ConfigError(f"--config={_CONFIG.value}: no such config file")
     spec = importlib.util.spec_from_file_location("bench_config", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

@@ -19,7 +19,7 @@ from absl import flags
 
 from gac_dmc.checkpointing import CheckpointStore, flatten_tree, tree_differences
 from gac_dmc.cli import parse_seeds, run_app
-from gac_dmc.config import ConfigError
+from gac_dmc.config import ConfigError, require_config_file
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -57,11 +57,10 @@ def main(argv: list[str]) -> None:
     del argv
     try:
         seeds = parse_seeds(_SEEDS.value)
+        require_config_file("a", _A.value)
+        require_config_file("b", _B.value)
     except ConfigError as e:
         sys.exit(f"bench/same_runs.py: error: {e}")
-    for flag, path in (("a", _A.value), ("b", _B.value)):
-        if not os.path.isfile(path.partition(":")[0]):
-            sys.exit(f"bench/same_runs.py: error: --{flag}={path}: no such config file")
     identical = True
     for task in _TASKS.value:
         for seed in seeds:

@@ -245,6 +245,15 @@ def main(argv: list[str]) -> None:
     if unknown:
         sys.exit(f"bench/speed.py: error: unknown --parts {', '.join(unknown)}; choose from "
                  f"{', '.join(PARTS)}")
+    from gac_dmc.cli import flag_argument
+    from gac_dmc.config import ConfigError, require_config_file
+
+    agent_config = flag_argument(sys.argv, "agent_config")
+    try:
+        if agent_config is not None:
+            require_config_file("agent_config", agent_config)
+    except ConfigError as e:
+        sys.exit(f"bench/speed.py: error: {e}")
     import torch
 
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "

@@ -26,6 +26,18 @@ def refuse_repeated_tuple_overrides(argv: list[str], flag_values: flags.FlagValu
                              f"with all its values: --{name}=32,32 or --{name}='(16,)'")
 
 
+def flag_argument(argv: list[str], name: str) -> str | None:
+    """The value given to --name on a command line (as --name=v or --name v; the last one wins,
+    as absl takes it), or None."""
+    value = None
+    args = list(itertools.takewhile(lambda a: a != "--", argv[1:]))
+    for i, arg in enumerate(args):
+        flag, eq, rest = arg.lstrip("-").partition("=")
+        if arg.startswith("-") and flag == name:
+            value = rest if eq else (args[i + 1] if i + 1 < len(args) else None)
+    return value
+
+
 def error_text(e: BaseException) -> str:
     """An exception's message as one plain line. ml_collections wraps a KeyError, whose str() is
     the repr of its message (escaped quotes, a literal \\n), in an AttributeError."""

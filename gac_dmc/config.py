@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from typing import Any
 
 import ml_collections
@@ -23,6 +24,19 @@ UPDATE_SCHEDULES = ("interleaved", "blocks")
 
 class ConfigError(ValueError):
     """A configuration value that cannot work; its message is one line saying what to change."""
+
+
+def require_config_file(flag: str, value: str) -> None:
+    """A --config=<file>[:<arg>] whose file is missing ends in one line naming the files beside it,
+    before ml_collections turns it into a deferred error at first use."""
+    path = value.partition(":")[0]
+    if os.path.isfile(path):
+        return
+    folder = os.path.dirname(path) or "."
+    files = sorted(f for f in os.listdir(folder) if f.endswith(".py")) if os.path.isdir(folder) \
+        else []
+    there = f"; {folder}/ holds {', '.join(files)}" if files else ""
+    raise ConfigError(f"--{flag}={value}: no such config file{there}")
 
 
 def simba_sac_settings(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:

@@ -19,8 +19,8 @@ import numpy as np
 from absl import flags, logging
 from ml_collections import ConfigDict, config_flags
 
-from gac_dmc.cli import run_app, unknown_field_message
-from gac_dmc.config import ConfigError, config_to_dict, validate
+from gac_dmc.cli import flag_argument, run_app, unknown_field_message
+from gac_dmc.config import ConfigError, config_to_dict, require_config_file, validate
 from gac_dmc.device import resolve_device
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
@@ -28,15 +28,19 @@ from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, read_json,
                              write_json_atomic)
 
+DEFAULT_CONFIG = "configs/walker.py"
 
 
 def define_flags() -> None:
     """The trainer's flags, defined when it runs: ml_collections applies the --config.<field>
     overrides while defining --config, so a bad one ends the program here, never on import."""
     try:
+        require_config_file("config", flag_argument(sys.argv, "config") or DEFAULT_CONFIG)
         config_flags.DEFINE_config_file(
-            "config", "configs/walker.py",
+            "config", DEFAULT_CONFIG,
             "Config file, optionally with an argument: configs/humanoid.py:run.")
+    except ConfigError as e:
+        sys.exit(f"gac_dmc.train: error: {e}")
     except (AttributeError, KeyError) as e:
         sys.exit(f"gac_dmc.train: error: {unknown_field_message(e)}")
     except (ValueError, TypeError) as e:

@@ -23,7 +23,7 @@ from absl import flags, logging
 
 from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds, run_app,
                          refuse_repeated_tuple_overrides, unknown_field_message)
-from gac_dmc.config import ConfigError, validate
+from gac_dmc.config import ConfigError, require_config_file, validate
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
 from gac_dmc.slurm_queue import (QueueError, job_comment, queued_runs, record_jobs,
@@ -88,6 +88,7 @@ def load_config(config_file: str, overrides: list[str]):
     """The config exactly as gac_dmc.train will see it, parsed by the same ml_collections flag."""
     from ml_collections import config_flags
 
+    require_config_file("config", config_file)
     argv = ["sweep", f"--config={config_file}", *overrides]
     values = flags.FlagValues()
     # sys_argv: ml_collections registers the override flags from it, not from the parsed list.

@@ -4,7 +4,8 @@ import subprocess
 import pytest
 
 from conftest import HANG_GUARD_S, REPO, config_file, train_command
-from gac_dmc.config import ConfigError, base_config, validate
+from gac_dmc.cli import flag_argument
+from gac_dmc.config import ConfigError, base_config, require_config_file, validate
 
 
 def test_defaults_are_valid_and_match_the_paper():
@@ -110,6 +111,17 @@ def test_a_fractional_width_is_refused_before_anything_is_written(tmp_path):
         "gac_dmc.train: error: config.agent.hidden_dims must be a tuple of whole numbers, got "
         "(32.5, 32)"]
     assert not workdir.exists()
+
+
+def test_a_missing_config_file_is_named_with_the_files_beside_it(monkeypatch):
+    monkeypatch.chdir(REPO)
+    argv = ["train", "--config=configs/base.py", "--config.seed=1", "--config", "configs/x.py:run"]
+    assert flag_argument(argv, "config") == "configs/x.py:run"
+    assert flag_argument(["train", "--configs=a", "--", "--config=b"], "config") is None
+    require_config_file("config", "configs/walker.py:run")
+    with pytest.raises(ConfigError, match=r"^--config=configs/x.py:run: no such config file; "
+                                          r"configs/ holds base.py, gac_plus.py, humanoid.py"):
+        require_config_file("config", flag_argument(argv, "config"))
 
 
 def test_config_files_take_the_task_as_argument():

@@ -269,7 +269,8 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
                                      "overrides; see gac_dmc/config.py"),
     (("--config.agent.num_sampels=8",), {}, "unknown config field 'num_sampels' in the "
      "--config.<field> overrides (did you mean \"num_samples\" instead of \"num_sampels\"?)"),
-    (("--config=configs/missing.py",), {}, "No such file or directory"),
+    (("--config=configs/missing.py",), {}, "--config=configs/missing.py: no such config file; "
+                                           "configs/ holds base.py, gac_plus.py"),
     (("--config.agent.name=ppo",), {}, "unknown agent 'ppo'"),
     (("--config.agent.num_samples=-3",), {}, "config.agent.num_samples must be positive"),
     ((), {"MUJOCO_GL": "vulkan"}, "MUJOCO_GL='vulkan' is not a MuJoCo rendering backend"),

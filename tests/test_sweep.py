@@ -72,6 +72,7 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--seeds=a-b",), "--seeds='a-b' is not a list of seeds"),
             (("--agents=gac,ppo",), "unknown agent 'ppo'"),
             (("--config.seed=3",), "--config.seed is set by the sweep"),
+            (("--config=configs/missing.py",), "--config=configs/missing.py: no such config file"),
             (("--config.batch_size=0",), "config.batch_size must be positive"),
             (("--executor=slurm", "--dry_run", "--sbatch=reservation"),
              "--sbatch='reservation' must be name=value"),
