@@ -79,6 +79,29 @@ def csv_groups(rows: list[dict]) -> Groups:
     return groups
 
 
+def require_rows(tables: dict[str, list[dict]], variants: list[str],
+                 curves: list[tuple[str, str]]) -> None:
+    """A variant or (agent, variant) curve asked for that no results CSV holds is a mistyped name:
+    one line naming what the CSVs do hold, rather than a plot without it."""
+    from gac_dmc import results
+
+    if not tables:
+        return
+    rows = [r for table in tables.values() for r in table]
+    where = ", ".join(tables)
+    held = sorted({r["variant"] for r in rows})
+    for variant in variants:
+        if variant not in held:
+            raise results.ResultsError(f"no rows of variant {variant!r} in {where}; its "
+                                       f"variants: {', '.join(held) or 'none'}")
+    for agent, variant in curves:
+        of_agent = sorted({r["variant"] for r in rows if r["agent"] == agent})
+        if variant not in of_agent:
+            raise results.ResultsError(f"no rows of agent {agent!r} in variant {variant!r} in "
+                                       f"{where}; {agent}'s variants there: "
+                                       f"{', '.join(of_agent) or 'none'}")
+
+
 def load_groups(paths: list[str], variants: list[str] | None = None,
                 curves: list[tuple[str, str]] | None = None) -> Groups:
     """The curves of every source; `variants` keeps only those variants of a CSV's rows, `curves`
@@ -88,8 +111,9 @@ def load_groups(paths: list[str], variants: list[str] | None = None,
     groups: Groups = collections.defaultdict(lambda: collections.defaultdict(list))
     folders = [p for p in paths if not p.endswith(".csv")]
     sources = [run_groups(find_runs(folders))] if folders else []
-    for path in (p for p in paths if p.endswith(".csv")):
-        rows = results.read(path)
+    tables = {p: results.read(p) for p in paths if p.endswith(".csv")}
+    require_rows(tables, variants or [], curves or [])
+    for rows in tables.values():
         rows = results.select(rows, variant=variants) if variants else rows
         if curves:
             rows = [r for r in rows if (r["agent"], r["variant"]) in curves]

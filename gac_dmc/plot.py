@@ -126,9 +126,7 @@ def main(argv: list[str]) -> None:
                      f"{', '.join(paths)}; it has {', '.join(sorted(groups)) or 'none'}")
         groups = {t: groups[t] for t in _TASKS.value}
     if not groups:
-        sys.exit(f"gac_dmc.plot: error: nothing to plot in {', '.join(paths)}"
-                 + (f" for variants {_VARIANTS.value}" if _VARIANTS.value else "")
-                 + (f" for curves {_CURVES.value}" if _CURVES.value else ""))
+        sys.exit(f"gac_dmc.plot: error: nothing to plot in {', '.join(paths)}")
     if _OUTPUT.value:
         output = _OUTPUT.value
     elif len(folders) == 1 and len(paths) == 1:

@@ -309,7 +309,13 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
         "gac_dmc.plot: error: --curve takes agent:variant, e.g. 'sac:base'; got ['gac']"]
     proc = run_module("gac_dmc.plot", csv_path, "--variant=none", f"--output={out}")
-    assert proc.returncode != 0 and "nothing to plot" in proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
+        f"gac_dmc.plot: error: no rows of variant 'none' in {csv_path}; its variants: base, other"]
+    proc = run_module("gac_dmc.plot", csv_path, "--curve=gac:base", "--curve=td3:base",
+                      f"--output={out}")
+    assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
+        f"gac_dmc.plot: error: no rows of agent 'td3' in variant 'base' in {csv_path}; td3's "
+        "variants there: none"]
     proc = run_module("gac_dmc.plot", csv_path, "--tasks=cheetah-run", f"--output={out}")
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
         f"gac_dmc.plot: error: no curves of cheetah-run in {csv_path}; it has walker-run"]
