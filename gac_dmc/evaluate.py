@@ -244,6 +244,10 @@ def main(argv: list[str]) -> None:
                             f"{_SAMPLES.value} and {_SHADOW_SIZE.value}")
         if _WAIT_FOR_RUN.value and _ONCE.value:
             raise EvalError("--wait_for_run is for following a run; it does not go with --once")
+        if _CHECKPOINT.value and _CHECKPOINT.value.isdigit() and not os.path.exists(
+                _CHECKPOINT.value):
+            raise EvalError(f"--checkpoint={_CHECKPOINT.value} names no folder; it takes a policy "
+                            f"checkpoint folder, e.g. <run>/policy/{_CHECKPOINT.value}")
         if _CHECKPOINT.value:
             _score_one(_CHECKPOINT.value, _OUTPUT_DIR.value)
             return

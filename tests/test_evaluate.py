@@ -193,6 +193,8 @@ def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):
     (("--workdir=/nonexistent/run", "--once"), "workdir /nonexistent/run does not exist"),
     (("--checkpoint=/nonexistent/policy/0",), "cannot score /nonexistent/policy/0: no "
                                                "checkpoint folder at /nonexistent/policy/0"),
+    (("--checkpoint=50000",), "--checkpoint=50000 names no folder; it takes a policy checkpoint "
+                              "folder, e.g. <run>/policy/50000"),
     (("--num_episodes=0",), "--num_episodes and --poll_seconds must be positive"),
     ((), "pass --workdir=<run folder>"),
     (("--workdir=x", "--once", "--wait_for_run"), "--wait_for_run is for following a run"),
