@@ -150,14 +150,33 @@ def acquire_lock(path: str, holder: str = "trainer") -> IO:
     return handle
 
 
+def config_changes(config: Any, saved: dict | None) -> dict[str, list]:
+    """How config differs from a run's saved config.json ({} for a new run), once the fields it
+    leaves to the run (agent.bf16 and agent.warmup_actions None) are resolved in place: as the run
+    used them so far, else the hardware's precision and the agent's paper's warm-up."""
+    from gac_dmc.agents import AGENTS
+    from gac_dmc.config import config_differences, config_to_dict, upgrade_saved
+    from gac_dmc.device import native_bf16, resolve_device
+
+    used = upgrade_saved(saved)["agent"] if saved else {}
+    if config.agent.bf16 is None:
+        config.agent.bf16 = bool(used.get("bf16", native_bf16(resolve_device(config.device))))
+    if config.agent.warmup_actions is None:
+        config.agent.warmup_actions = used.get("warmup_actions",
+                                               AGENTS[config.agent.name].PAPER_WARMUP_ACTIONS)
+    return config_differences(saved, config_to_dict(config)) if saved is not None else {}
+
+
+def describe_changes(changed: dict[str, list]) -> str:
+    """'field: saved -> current; ...' for a one-line error."""
+    return "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
+
+
 def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tuple[RunPaths, IO]:
     """Creates the run folder, takes its lock and checks the config against config.json."""
     import datetime
 
-    from gac_dmc.agents import AGENTS
-    from gac_dmc.config import (ConfigError, config_differences, config_to_dict, read_saved,
-                                upgrade_saved)
-    from gac_dmc.device import native_bf16, resolve_device
+    from gac_dmc.config import ConfigError, config_to_dict, read_saved
 
     paths = RunPaths(os.path.abspath(workdir))
     try:
@@ -165,24 +184,15 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
         lock = acquire_lock(paths.lock)
     except OSError as e:
         raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
-    saved = read_saved(paths.config) if os.path.exists(paths.config) else None
-    used = upgrade_saved(saved)["agent"] if saved else {}  # auto fields: what the run used so far
-    if config.agent.bf16 is None:  # else what the hardware runs
-        config.agent.bf16 = bool(used.get("bf16", native_bf16(resolve_device(config.device))))
-    if config.agent.warmup_actions is None:  # else what the agent's paper does
-        config.agent.warmup_actions = used.get("warmup_actions",
-                                               AGENTS[config.agent.name].PAPER_WARMUP_ACTIONS)
-    current = config_to_dict(config)
-    if saved is not None:
-        changed = config_differences(saved, current)
-        if changed and not allow_config_change:
-            shown = "; ".join(f"{k}: {a!r} -> {b!r}" for k, a, b in
-                              ((k, *v) for k, v in changed.items()))
-            raise ConfigError(f"config differs from {paths.config} ({shown}); rerun with the "
-                              "original config, or pass --allow_config_change to resume anyway")
-        if changed:
-            with open_append(paths.config_changes) as f:
-                f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                                    "changed": changed}) + "\n")
-    write_json_atomic(paths.config, current)
+    changed = config_changes(config,
+                             read_saved(paths.config) if os.path.exists(paths.config) else None)
+    if changed and not allow_config_change:
+        raise ConfigError(f"config differs from {paths.config} ({describe_changes(changed)}); "
+                          "rerun with the original config, or pass --allow_config_change to "
+                          "resume anyway")
+    if changed:
+        with open_append(paths.config_changes) as f:
+            f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                                "changed": changed}) + "\n")
+    write_json_atomic(paths.config, config_to_dict(config))
     return paths, lock

@@ -23,11 +23,12 @@ from absl import flags, logging
 
 from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds, run_app,
                          refuse_repeated_tuple_overrides, unknown_field_message)
-from gac_dmc.config import ConfigError, require_config_file, validate
+from gac_dmc.config import ConfigError, read_saved, require_config_file, validate
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
 from gac_dmc.slurm_queue import (QueueError, job_comment, queued_runs, record_jobs,
                                   submission_lock)
+from gac_dmc.workdir import RunPaths, config_changes, describe_changes
 
 if TYPE_CHECKING:
     import submitit
@@ -103,6 +104,18 @@ def load_config(config_file: str, overrides: list[str]):
     return values.config
 
 
+def refuse_another_config(config, workdir: str) -> None:
+    """A run folder that holds a run of another config is not this grid's run: a sweep with a
+    changed override and the same --root would count it as finished, or its trainer refuse it."""
+    paths = RunPaths(workdir)
+    if not os.path.exists(paths.config):
+        return
+    changed = config_changes(config, read_saved(paths.config))
+    if changed:
+        raise ConfigError(f"{workdir} holds a run of another config ({describe_changes(changed)}); "
+                          "sweep it with the settings it ran with, or into another --root")
+
+
 def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents: list[str],
                seeds: list[int], root: str, threads: int, eval_flags: str) -> list[Run]:
     """Every run of the grid with its commands; each run's config is validated first."""
@@ -121,6 +134,7 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                 config.task, config.agent.name, config.seed = task, agent, seed
                 validate(config)
                 workdir = os.path.abspath(os.path.join(root, task, agent, f"seed{seed}"))
+                refuse_another_config(config.copy_and_resolve_references(), workdir)
                 train = (sys.executable, "-m", "gac_dmc.train", f"--config={config_file}",
                          f"--config.task={task}", f"--config.agent.name={agent}",
                          f"--config.seed={seed}", f"--config.num_threads={threads}", *overrides,

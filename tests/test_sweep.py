@@ -143,6 +143,12 @@ def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_n
     again = subprocess.run(sweep_command(root), cwd=REPO, capture_output=True, text=True,
                            timeout=HANG_GUARD_S)
     assert again.returncode == 0 and "2 runs: 2 finished, 0 to run" in again.stdout
+    # A changed override into the same root is another grid: refused, not counted as finished.
+    other = subprocess.run(sweep_command(root, "--config.agent.tau=0.01"), cwd=REPO,
+                           capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert other.returncode == 1 and other.stderr.strip().splitlines() == [
+        f"sweep: error: {runs[0].root} holds a run of another config (agent.tau: 0.005 -> 0.01); "
+        "sweep it with the settings it ran with, or into another --root"]
 
     status = subprocess.run([sys.executable, "launch/status.py", f"--root={root}"], cwd=REPO,
                             capture_output=True, text=True, timeout=HANG_GUARD_S)
