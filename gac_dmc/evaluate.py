@@ -24,7 +24,7 @@ from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.metrics import RowsError
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
-from gac_dmc.video import RenderError
+from gac_dmc.video import RenderError, VideoWriteError
 from gac_dmc.workdir import LinkInRunFolder, LockHeld, RunPaths, acquire_lock, write_json_atomic
 
 _WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
@@ -196,8 +196,8 @@ class Evaluator:
                       if self.wants_video(step, index) else None)
         try:
             row = score_checkpoint(path, step, video_path)
-        except IncompatibleCheckpoint:
-            raise  # every checkpoint of the run would fail alike: stop, score nothing
+        except (IncompatibleCheckpoint, VideoWriteError):
+            raise  # every checkpoint of the run would fail alike, or another could not be written
         except (CheckpointError, ValueError, OSError) as e:
             print(f"gac_dmc.evaluate: checkpoint {path} failed: {e}", file=sys.stderr, flush=True)
             row = {"step": step, "status": "failed", "error": str(e), "evaluated_at": time.time()}
@@ -222,6 +222,10 @@ class Evaluator:
                 break
             time.sleep(poll_seconds)
         self.writer.close()
+
+
+_RERUN = ("free space or fix permissions, then rerun: what is in scores.jsonl stays, the rest is "
+          "scored then")
 
 
 def main(argv: list[str]) -> None:
@@ -265,7 +269,13 @@ def main(argv: list[str]) -> None:
         if not _ONCE.value and not os.path.exists(paths.config):
             raise EvalError(f"{_WORKDIR.value} is not a gac_dmc run (no config.json): check "
                             "--workdir, or pass --wait_for_run to wait for a trainer to start it")
-        Evaluator(paths).run(_ONCE.value, _POLL.value)
+        try:
+            Evaluator(paths).run(_ONCE.value, _POLL.value)
+        except VideoWriteError as e:
+            raise EvalError(f"{e}; {_RERUN}") from None
+        except OSError as e:  # writing the scores, best.json or TensorBoard's events
+            raise EvalError(f"cannot write to {paths.eval_dir}: {e.strerror or e}; "
+                            f"{_RERUN}") from None
     except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint, RowsError,
             LinkInRunFolder, ConfigError) as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")

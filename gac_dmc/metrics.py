@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 from typing import Any, Callable
 
 from gac_dmc.workdir import open_append, open_new
@@ -85,6 +86,13 @@ def truncate_rows(path: str, last_step: int) -> None:
     os.replace(path + ".tmp", path)
 
 
+def _quiet_tensorboard_writer_thread(args: threading.ExceptHookArgs) -> None:
+    """TensorBoard's writer thread keeps its error (a full disk, say) and raises it in our thread
+    at the next write or flush, where it ends the program in one line; its own traceback goes."""
+    if type(args.thread).__name__ != "_AsyncWriterThread" or not issubclass(args.exc_type, OSError):
+        threading.__excepthook__(args)
+
+
 class MetricsWriter:
     """Appends rows to `<name>.jsonl` and scalars to a TensorBoard folder, both continuing after
     `start_step` (rows and events written later by an interrupted run are discarded)."""
@@ -95,6 +103,7 @@ class MetricsWriter:
         os.makedirs(os.path.dirname(jsonl_path), exist_ok=True)
         truncate_rows(jsonl_path, start_step)
         self._file = open_append(jsonl_path)
+        threading.excepthook = _quiet_tensorboard_writer_thread
         self._tb = SummaryWriter(tensorboard_dir, purge_step=start_step + 1, flush_secs=30)
 
     def write(self, row: dict[str, Any]) -> None:

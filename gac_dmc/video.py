@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import warnings
 
@@ -43,34 +44,88 @@ def render_frame(physics, height: int, width: int, camera_id: int) -> np.ndarray
                           f"({type(e).__name__}: {e}); {fix}") from e
 
 
+class VideoWriteError(OSError):
+    """A video could not be written (a full disk, say); no file of it is left behind."""
+
+
+def mp4_is_whole(path: str) -> bool:
+    """Whether the file is a sequence of complete MP4 boxes holding the index (moov) and the
+    frames (mdat): what ffmpeg leaves when it could finish, which it does not report otherwise."""
+    size, offset, kinds = os.path.getsize(path), 0, set()
+    with open(path, "rb") as f:
+        while offset < size:
+            f.seek(offset)
+            header = f.read(16)
+            if len(header) < 8:
+                return False
+            length, kind = int.from_bytes(header[:4], "big"), header[4:8]
+            if length == 1:  # a 64-bit size follows the type
+                length = int.from_bytes(header[8:16], "big") if len(header) == 16 else 0
+            elif length == 0:  # the box runs to the end of the file
+                length = size - offset
+            if length < 8:
+                return False
+            kinds.add(kind)
+            offset += length
+    return offset == size and {b"moov", b"mdat"} <= kinds
+
+
 class Mp4Writer:
-    """Writes frames to `<path>.tmp.mp4` and renames to `path` on close: no half-written video."""
+    """Writes frames to `<path>.tmp.mp4` and renames to `path` on close: no half-written video.
+    Any failure to write raises VideoWriteError, with the temporary file removed."""
 
     def __init__(self, path: str, fps: float):
         import imageio.v2 as imageio  # imageio-ffmpeg ships its own ffmpeg binary
 
         self.path = path
         self._tmp = path[:-len(".mp4")] + ".tmp.mp4"
-        os.makedirs(os.path.dirname(path), exist_ok=True)
-        open_new(self._tmp).close()  # ffmpeg then writes a file of ours, never through a link
-        # +faststart puts the index (moov) before the frames, so browsers stream the video.
-        self._writer = imageio.get_writer(self._tmp, fps=fps, codec="libx264", quality=7,
-                                          macro_block_size=1, ffmpeg_log_level="error",
-                                          output_params=["-movflags", "+faststart"])
+        self._writer = None
+        with self._failing_as_write_error():
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            open_new(self._tmp).close()  # ffmpeg then writes a file of ours, never through a link
+            # +faststart puts the index (moov) before the frames, so browsers stream the video.
+            self._writer = imageio.get_writer(self._tmp, fps=fps, codec="libx264", quality=7,
+                                              macro_block_size=1, ffmpeg_log_level="fatal",
+                                              output_params=["-movflags", "+faststart"])
         self.frames = 0
 
+    @contextlib.contextmanager
+    def _failing_as_write_error(self):
+        try:
+            yield
+        except OSError as e:
+            self.abort()
+            if isinstance(e, VideoWriteError):
+                raise
+            raise VideoWriteError(f"cannot write the video {self.path}: "
+                                  f"{e.strerror or str(e).splitlines()[0]}") from None
+
     def add(self, frame: np.ndarray) -> None:
-        self._writer.append_data(frame)
+        with self._failing_as_write_error():
+            self._writer.append_data(frame)
         self.frames += 1
 
     def close(self) -> None:
-        self._writer.close()
-        os.replace(self._tmp, self.path)
+        with self._failing_as_write_error():
+            self._writer.close()
+            self._writer = None
+            if not mp4_is_whole(self._tmp):
+                free = os.statvfs(os.path.dirname(self.path))
+                raise VideoWriteError(f"ffmpeg could not finish the video {self.path} "
+                                      f"({free.f_bavail * free.f_frsize // 1024} KiB free on "
+                                      "its disk)")
+            os.replace(self._tmp, self.path)
 
     def abort(self) -> None:
-        self._writer.close()
-        if os.path.exists(self._tmp):
-            os.remove(self._tmp)
+        writer, self._writer = self._writer, None
+        try:
+            if writer is not None:
+                writer.close()
+        except OSError:  # ffmpeg had already failed: what it wrote goes anyway
+            pass
+        finally:
+            if os.path.exists(self._tmp):
+                os.remove(self._tmp)
 
 
 def remove_partial_videos(directory: str) -> None:

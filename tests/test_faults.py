@@ -18,6 +18,7 @@ from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, assert_same, run_evaluate
                       train_command)
 from gac_dmc.checkpointing import CheckpointError, CheckpointStore, finalized_steps, restore_path
 from gac_dmc.metrics import TIMING_KEYS, read_rows
+from gac_dmc.video import mp4_is_whole
 from gac_dmc.workdir import RunPaths
 
 
@@ -175,6 +176,30 @@ def test_disk_full_during_a_save_is_a_clear_error_and_keeps_the_previous(small_d
     os.remove(small_disk / "filler")
     run_train(workdir)
     assert os.path.exists(paths.done) and leftovers(workdir) == []
+
+
+@pytest.mark.slow
+def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(small_disk,
+                                                                            tiny_run):
+    workdir = str(small_disk / "run")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    flags = (f"--workdir={workdir}", "--once", "--video_every=1", "--video_height=48",
+             "--video_width=64", *CHEAP_VIDEO)
+    free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
+    with open(small_disk / "filler", "wb") as f:  # the scores fit, a video (about 34 KB) does not
+        f.write(b"\0" * max(0, free - 16_000))
+    proc = run_evaluate(*flags, check=False)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, lines
+    assert lines[0].startswith("gac_dmc.evaluate: error: ") and "free space" in lines[0], lines
+    assert read_rows(paths.eval_scores) == [] and os.listdir(paths.eval_videos) == []
+    os.remove(small_disk / "filler")
+    run_evaluate(*flags)
+    assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400, 800, 1200]
+    videos = sorted(os.listdir(paths.eval_videos))
+    assert videos == ["0.mp4", "1200.mp4", "400.mp4", "800.mp4"]
+    assert all(mp4_is_whole(os.path.join(paths.eval_videos, v)) for v in videos)
 
 
 @pytest.mark.slow
