@@ -75,8 +75,9 @@ def one_line_flags_parser(prog: str) -> Callable[[list[str]], list[str]]:
 def run_app(main: Callable[[list[str]], None], prog: str,
             flags_parser: Callable[[list[str]], list[str]] | None = None) -> None:
     """absl's app.run with one-line flag errors. A reader of stdout that stops early (`| head`)
-    ends the program with status 1, and Ctrl-C with 130 and one line, neither with a traceback;
-    what the program writes is atomic, so both leave only whole files behind."""
+    ends the program with status 1, Ctrl-C with 130 and one line, and a file it cannot read or
+    write (a missing folder, a full disk) with 1 and one line naming it, none with a traceback;
+    what the program writes is atomic, so all leave only whole files behind."""
 
     def quietly(argv: list[str]) -> None:
         try:
@@ -85,6 +86,9 @@ def run_app(main: Callable[[list[str]], None], prog: str,
         except BrokenPipeError:
             os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the exit flush too
             sys.exit(1)
+        except OSError as e:
+            problem = f"{e.filename}: {e.strerror}" if e.filename and e.strerror else str(e)
+            sys.exit(f"{prog}: error: {problem}")
         except KeyboardInterrupt:
             print(f"{prog}: stopped by SIGINT (Ctrl-C); what it wrote is whole; the same "
                   "command goes on from there", file=sys.stderr)

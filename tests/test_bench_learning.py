@@ -305,6 +305,12 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
     proc = run_module("gac_dmc.plot", csv_path, "--curve=gac:base", "--curve=sac:other",
                       f"--output={out}")
     assert proc.returncode == 0 and proc.stdout.strip() == f"wrote {out} (6 runs)", proc.stderr
+    for module, flag in (("gac_dmc.plot", f"--output={csv_path}/x.png"),
+                         ("gac_dmc.compare", f"--output_dir={csv_path}/x")):
+        proc = run_module(module, csv_path, flag)  # a folder inside a file: cannot be written
+        lines = proc.stderr.strip().splitlines()
+        assert proc.returncode == 1 and len(lines) == 1, lines
+        assert lines[0].startswith(f"{module}: error: {csv_path}"), lines
     proc = run_module("gac_dmc.plot", csv_path, "--curve=gac", f"--output={out}")
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
         "gac_dmc.plot: error: --curve takes agent:variant, e.g. 'sac:base'; got ['gac']"]
