@@ -69,8 +69,11 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
                 raise RuntimeError(f"trainer in {self.workdir} exited with code {code}")
             code = _CHILDREN["eval"].wait()  # it stops once DONE is there and all are scored
             if code != 0:
-                raise RuntimeError(f"evaluator in {self.workdir} exited with code {code}; see "
-                                   f"{self.workdir}/eval/evaluator.log")
+                log = os.path.join(self.workdir, "eval", "evaluator.log")
+                with open(log, errors="replace") as f:
+                    last = ([line.strip() for line in f if line.strip()] or ["(no output)"])[-1]
+                raise RuntimeError(f"evaluator in {self.workdir} exited with code {code}: {last} "
+                                   f"(see {log})")
             return self.workdir
         finally:
             signal.signal(signal.SIGTERM, previous)

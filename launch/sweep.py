@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import shlex
 import signal
 import sys
@@ -254,6 +255,17 @@ def submit_slurm(executor: submitit.SlurmExecutor, folder: str, runs: list[Run],
     print(f"submitted {len(jobs)} jobs: {jobs[0].job_id.split('_')[0]}", flush=True)
 
 
+def failure_reason(log: str, error: Exception) -> str:
+    """Why a job failed, in one line: the last one-line error of our programs in its log (the
+    trainer writes there), else the exception the job raised, not submitit's pointers to logs."""
+    with contextlib.suppress(OSError), open(log, errors="replace") as f:
+        ours = [line.strip() for line in f if re.match(r"gac_dmc[\w.]*: ", line)]
+        if ours:
+            return ours[-1]
+    raised = [line for line in str(error).splitlines() if re.match(r"\w+(Error|Exception): ", line)]
+    return (raised or str(error).strip().splitlines() or [repr(error)])[-1]
+
+
 def run_local(executor, runs: list[Run], max_parallel: int) -> int:
     """Keeps at most `max_parallel` jobs running until all end; returns the number that failed
     or were stopped. SIGTERM or SIGINT stops the running jobs (their trainers save) and ends the
@@ -292,7 +304,7 @@ def run_local(executor, runs: list[Run], max_parallel: int) -> int:
                 print(f"finished {run.workdir}", flush=True)
             except Exception as e:  # submitit re-raises the job's error with its traceback
                 failed += 1
-                print(f"FAILED {run.workdir}: {str(e).strip().splitlines()[-1]} "
+                print(f"FAILED {run.workdir}: {failure_reason(job.paths.stderr, e)} "
                       f"(log: {job.paths.stderr})", file=sys.stderr, flush=True)
     if stop:
         print(f"sweep: stopped by {signal.Signals(stop[0]).name}; rerun the same command to "

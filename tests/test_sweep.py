@@ -155,3 +155,15 @@ def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_n
     lines = status.stdout.strip().splitlines()
     assert lines[1].startswith("walker-walk/gac/seed0") and " done " in lines[1]
     assert "1200" in lines[1] and "4/4" in lines[1]
+
+
+def test_a_failed_run_is_reported_with_its_trainers_own_line(tmp_path):
+    root = tmp_path / "sweep"
+    proc = subprocess.run(sweep_command(root, "--agents=sac", "--config.agent.critic_lr=1e12",
+                                        "--config.agent.actor_lr=1e12"),
+                          cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert proc.returncode == 1
+    failed, last = proc.stderr.strip().splitlines()[-2:]
+    assert failed.startswith(f"FAILED {root}/walker-walk/sac/seed0: gac_dmc.train: error: ") \
+        and "became nan at env step" in failed, failed
+    assert last == "sweep: 1 of 1 runs did not finish; rerun the same command to resume"
