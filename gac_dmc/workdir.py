@@ -159,8 +159,9 @@ def config_changes(config: Any, saved: dict | None) -> dict[str, list]:
     from gac_dmc.device import native_bf16, resolve_device
 
     used = upgrade_saved(saved)["agent"] if saved else {}
-    if config.agent.bf16 is None:
-        config.agent.bf16 = bool(used.get("bf16", native_bf16(resolve_device(config.device))))
+    if config.agent.bf16 is None:  # the device only for a new run: a sweep's host may lack it
+        config.agent.bf16 = (bool(used["bf16"]) if "bf16" in used
+                             else native_bf16(resolve_device(config.device)))
     if config.agent.warmup_actions is None:
         config.agent.warmup_actions = used.get("warmup_actions",
                                                AGENTS[config.agent.name].PAPER_WARMUP_ACTIONS)

@@ -213,7 +213,7 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
 
     from gac_dmc.agents import make_agent
     from gac_dmc.device import native_bf16
-    from gac_dmc.workdir import prepare_workdir
+    from gac_dmc.workdir import config_changes, prepare_workdir
 
     native = native_bf16("cpu")
     config = base_config()
@@ -244,3 +244,7 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
     paths, lock = prepare_workdir(old, str(tmp_path / "new"), allow_config_change=False)
     lock.close()
     assert old.agent.bf16 is False
+    # A sweep checks an existing run without resolving the device: its host may have no GPU.
+    on_gpu = base_config()
+    on_gpu.device = "cuda"
+    assert config_changes(on_gpu, saved) == {} and on_gpu.agent.bf16 is False
