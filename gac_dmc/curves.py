@@ -92,9 +92,12 @@ def require_rows(tables: dict[str, list[dict]], variants: list[str],
     held = sorted({r["variant"] for r in rows})
     for variant in variants:
         if variant not in held:
-            raise results.ResultsError(f"no rows of variant {variant!r} in {where}; its "
-                                       f"variants: {', '.join(held) or 'none'}")
+            raise results.ResultsError(f"no rows of variant {variant!r} in {where}; variants "
+                                       f"there: {', '.join(held) or 'none'}")
     for agent, variant in curves:
+        if variants and variant not in variants:
+            raise results.ResultsError(f"the curve {agent}:{variant} is of a variant that "
+                                       f"--variant leaves out ({', '.join(variants)})")
         of_agent = sorted({r["variant"] for r in rows if r["agent"] == agent})
         if variant not in of_agent:
             raise results.ResultsError(f"no rows of agent {agent!r} in variant {variant!r} in "

@@ -224,8 +224,7 @@ class Evaluator:
         self.writer.close()
 
 
-_RERUN = ("free space or fix permissions, then rerun: what is in scores.jsonl stays, the rest is "
-          "scored then")
+_RERUN = "then rerun: what is in scores.jsonl stays, the rest is scored then"
 
 
 def main(argv: list[str]) -> None:
@@ -243,6 +242,9 @@ def main(argv: list[str]) -> None:
     try:
         if _NUM_EPISODES.value <= 0 or (_VIDEO_EVERY.value or 0) < 0 or _POLL.value <= 0:
             raise EvalError("--num_episodes and --poll_seconds must be positive, --video_every >= 0")
+        if _HEIGHT.value < 2 or _WIDTH.value < 2 or _HEIGHT.value % 2 or _WIDTH.value % 2:
+            raise EvalError(f"--video_height and --video_width must be even and positive (H.264 "
+                            f"halves the colour planes), got {_HEIGHT.value} and {_WIDTH.value}")
         if (_SAMPLES.value or 0) < 0 or (_SHADOW_SIZE.value is not None and _SHADOW_SIZE.value < 1):
             raise EvalError("--video_samples must be >= 0 and --video_shadow_size >= 1, got "
                             f"{_SAMPLES.value} and {_SHADOW_SIZE.value}")
@@ -271,11 +273,13 @@ def main(argv: list[str]) -> None:
                             "--workdir, or pass --wait_for_run to wait for a trainer to start it")
         try:
             Evaluator(paths).run(_ONCE.value, _POLL.value)
+        except BrokenPipeError:
+            raise  # a reader of stdout that stopped: run_app ends the program quietly
         except VideoWriteError as e:
             raise EvalError(f"{e}; {_RERUN}") from None
-        except OSError as e:  # writing the scores, best.json or TensorBoard's events
-            raise EvalError(f"cannot write to {paths.eval_dir}: {e.strerror or e}; "
-                            f"{_RERUN}") from None
+        except OSError as e:  # the scores, best.json, TensorBoard's events, the run's files
+            raise EvalError(f"{e.filename or paths.eval_dir}: {e.strerror or e}; free space or "
+                            f"fix permissions, {_RERUN}") from None
     except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint, RowsError,
             LinkInRunFolder, ConfigError) as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")

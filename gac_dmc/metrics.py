@@ -86,11 +86,18 @@ def truncate_rows(path: str, last_step: int) -> None:
     os.replace(path + ".tmp", path)
 
 
-def _quiet_tensorboard_writer_thread(args: threading.ExceptHookArgs) -> None:
-    """TensorBoard's writer thread keeps its error (a full disk, say) and raises it in our thread
-    at the next write or flush, where it ends the program in one line; its own traceback goes."""
-    if type(args.thread).__name__ != "_AsyncWriterThread" or not issubclass(args.exc_type, OSError):
-        threading.__excepthook__(args)
+def _quiet_tensorboard_writer_thread(previous: Callable) -> Callable:
+    """A threading.excepthook without the traceback of TensorBoard's writer thread: that thread
+    keeps its error (a full disk, say) and raises it in ours at the next write or flush, where it
+    ends the program in one line. Every other thread's error goes to `previous`."""
+
+    def hook(args: threading.ExceptHookArgs) -> None:
+        if type(args.thread).__name__ != "_AsyncWriterThread" or \
+                not issubclass(args.exc_type, OSError):
+            previous(args)
+
+    hook.quiets_tensorboard = True
+    return hook
 
 
 class MetricsWriter:
@@ -103,7 +110,8 @@ class MetricsWriter:
         os.makedirs(os.path.dirname(jsonl_path), exist_ok=True)
         truncate_rows(jsonl_path, start_step)
         self._file = open_append(jsonl_path)
-        threading.excepthook = _quiet_tensorboard_writer_thread
+        if not getattr(threading.excepthook, "quiets_tensorboard", False):
+            threading.excepthook = _quiet_tensorboard_writer_thread(threading.excepthook)
         self._tb = SummaryWriter(tensorboard_dir, purge_step=start_step + 1, flush_secs=30)
 
     def write(self, row: dict[str, Any]) -> None:

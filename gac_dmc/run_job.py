@@ -31,6 +31,18 @@ _REQUEUE_MARGIN_S = 20
 _EVAL_STOP_S = 20  # the evaluator saves nothing; it only finishes the line it writes
 
 
+def _error_line(log_path: str, start: int) -> str:
+    """': <the evaluator's one-line error>' from what this attempt wrote to its log, or ''."""
+    try:
+        with open(log_path, "rb") as f:
+            f.seek(start)
+            lines = f.read().decode(errors="replace").splitlines()
+    except OSError:
+        return ""
+    errors = [line for line in lines if line.startswith("gac_dmc.evaluate: error: ")]
+    return f": {errors[-1]}" if errors else ""
+
+
 def _ignore_usr2() -> None:
     # Slurm's --signal=USR2 reaches every process of the step; only this job acts on it, by
     # calling `checkpoint`, which stops the trainer with SIGTERM.
@@ -49,7 +61,9 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
 
     def __call__(self) -> str:
         os.makedirs(os.path.join(self.workdir, "eval"), exist_ok=True)
-        with open_append(os.path.join(self.workdir, "eval", "evaluator.log")) as log:
+        log_path = os.path.join(self.workdir, "eval", "evaluator.log")
+        with open_append(log_path) as log:
+            log_start = os.fstat(log.fileno()).st_size  # earlier attempts wrote before it
             _CHILDREN["eval"] = subprocess.Popen(self.eval_command, stdout=log, stderr=log,
                                                  preexec_fn=_ignore_usr2)
         # submitit's own handler ignores a SIGTERM to this process alone; it is the trainer's.
@@ -69,11 +83,8 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
                 raise RuntimeError(f"trainer in {self.workdir} exited with code {code}")
             code = _CHILDREN["eval"].wait()  # it stops once DONE is there and all are scored
             if code != 0:
-                log = os.path.join(self.workdir, "eval", "evaluator.log")
-                with open(log, errors="replace") as f:
-                    last = ([line.strip() for line in f if line.strip()] or ["(no output)"])[-1]
-                raise RuntimeError(f"evaluator in {self.workdir} exited with code {code}: {last} "
-                                   f"(see {log})")
+                raise RuntimeError(f"evaluator in {self.workdir} exited with code {code}"
+                                   f"{_error_line(log_path, log_start)} (see {log_path})")
             return self.workdir
         finally:
             signal.signal(signal.SIGTERM, previous)

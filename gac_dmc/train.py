@@ -28,16 +28,15 @@ from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, read_json,
                              write_json_atomic)
 
-DEFAULT_CONFIG = "configs/walker.py"
-
-
 def define_flags() -> None:
     """The trainer's flags, defined when it runs: ml_collections applies the --config.<field>
     overrides while defining --config, so a bad one ends the program here, never on import."""
     try:
-        require_config_file("config", flag_argument(sys.argv, "config") or DEFAULT_CONFIG)
+        given = flag_argument(sys.argv, "config")
+        if given is not None:
+            require_config_file("config", given)
         config_flags.DEFINE_config_file(
-            "config", DEFAULT_CONFIG,
+            "config", "configs/walker.py",
             "Config file, optionally with an argument: configs/humanoid.py:run.")
     except ConfigError as e:
         sys.exit(f"gac_dmc.train: error: {e}")

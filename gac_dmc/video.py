@@ -44,6 +44,10 @@ def render_frame(physics, height: int, width: int, camera_id: int) -> np.ndarray
                           f"({type(e).__name__}: {e}); {fix}") from e
 
 
+# Below this much free space an unfinished video is put down to a full disk.
+FULL_DISK_BYTES = 16 * 2 ** 20
+
+
 class VideoWriteError(OSError):
     """A video could not be written (a full disk, say); no file of it is left behind."""
 
@@ -98,7 +102,18 @@ class Mp4Writer:
             if isinstance(e, VideoWriteError):
                 raise
             raise VideoWriteError(f"cannot write the video {self.path}: "
-                                  f"{e.strerror or str(e).splitlines()[0]}") from None
+                                  f"{e.strerror or str(e).splitlines()[0]}{self._full_disk()}"
+                                  ) from None
+
+    def _full_disk(self) -> str:
+        """'; its disk is full (...)' where little space is left, else ''."""
+        try:
+            disk = os.statvfs(os.path.dirname(self.path))
+        except OSError:  # no folder to look at
+            return ""
+        free = disk.f_bavail * disk.f_frsize
+        return f"; its disk is full ({free // 1024} KiB free): free space" \
+            if free < FULL_DISK_BYTES else ""
 
     def add(self, frame: np.ndarray) -> None:
         with self._failing_as_write_error():
@@ -110,10 +125,8 @@ class Mp4Writer:
             self._writer.close()
             self._writer = None
             if not mp4_is_whole(self._tmp):
-                free = os.statvfs(os.path.dirname(self.path))
-                raise VideoWriteError(f"ffmpeg could not finish the video {self.path} "
-                                      f"({free.f_bavail * free.f_frsize // 1024} KiB free on "
-                                      "its disk)")
+                raise VideoWriteError(f"ffmpeg could not finish the video {self.path}"
+                                      f"{self._full_disk() or '; check the video flags'}")
             os.replace(self._tmp, self.path)
 
     def abort(self) -> None:

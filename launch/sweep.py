@@ -43,6 +43,9 @@ _SEEDS = flags.DEFINE_string("seeds", "0", "Seeds: a range 0-4, a list 0,2,7, or
 _ROOT = flags.DEFINE_string("root", None, "Sweep folder; runs go to <root>/<task>/<agent>/seed<s>.")
 _EXECUTOR = flags.DEFINE_enum("executor", "local", ["local", "slurm"], "Where jobs run.")
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "Print the grid, commands and workdirs; run nothing.")
+_ALLOW_CHANGE = flags.DEFINE_bool(
+    "allow_config_change", False, "Resume runs whose config.json differs from the grid's config "
+    "(each trainer gets --allow_config_change and logs the change in config_changes.jsonl).")
 _MAX_PARALLEL = flags.DEFINE_integer(
     "max_parallel", None, "Local: jobs at once (default: one per CPU core of this machine).")
 _THREADS = flags.DEFINE_integer("threads_per_run", 1, "torch threads of each trainer.")
@@ -105,21 +108,30 @@ def load_config(config_file: str, overrides: list[str]):
     return values.config
 
 
-def refuse_another_config(config, workdir: str) -> None:
-    """A run folder that holds a run of another config is not this grid's run: a sweep with a
-    changed override and the same --root would count it as finished, or its trainer refuse it."""
-    paths = RunPaths(workdir)
-    if not os.path.exists(paths.config):
-        return
-    changed = config_changes(config, read_saved(paths.config))
-    if changed:
-        raise ConfigError(f"{workdir} holds a run of another config ({describe_changes(changed)}); "
-                          "sweep it with the settings it ran with, or into another --root")
+def refuse_other_configs(runs: list[Run], configs: list) -> None:
+    """Run folders that hold runs of another config are not this grid's runs: a sweep with a
+    changed override and the same --root would count them as finished, or their trainers refuse
+    them. Named in one line: the first with its differences, and how many more there are."""
+    others = []
+    for run, config in zip(runs, configs):
+        paths = RunPaths(run.workdir)
+        if os.path.exists(paths.config):
+            changed = config_changes(config, read_saved(paths.config))
+            if changed:
+                others.append(f"{run.workdir} ({describe_changes(changed)})")
+    if others:
+        which = (f"{others[0]} holds a run" if len(others) == 1 else
+                 f"{len(others)} run folders, first {others[0]}, hold runs")
+        raise ConfigError(f"{which} of another config; sweep with the settings they ran with, "
+                          "into another --root, or with --allow_config_change to resume them "
+                          "with this config")
 
 
 def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents: list[str],
-               seeds: list[int], root: str, threads: int, eval_flags: str) -> list[Run]:
-    """Every run of the grid with its commands; each run's config is validated first."""
+               seeds: list[int], root: str, threads: int, eval_flags: str,
+               allow_config_change: bool = False) -> list[Run]:
+    """Every run of the grid with its commands; each run's config is validated first, and
+    checked against the run already in its folder unless allow_config_change."""
     for override in overrides:
         if override.startswith(_RESERVED):
             raise ConfigError(f"{override.split('=')[0]} is set by the sweep: use --tasks, "
@@ -127,7 +139,8 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
     base = load_config(config_file, overrides)
     path, sep, arg = config_file.partition(":")
     config_file = f"{os.path.abspath(path)}{sep}{arg}"  # jobs may start in another directory
-    runs = []
+    runs, configs = [], []
+    resume = ("--allow_config_change",) if allow_config_change else ()
     for task in tasks:
         for agent in agents:
             for seed in seeds:
@@ -135,15 +148,17 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                 config.task, config.agent.name, config.seed = task, agent, seed
                 validate(config)
                 workdir = os.path.abspath(os.path.join(root, task, agent, f"seed{seed}"))
-                refuse_another_config(config.copy_and_resolve_references(), workdir)
+                configs.append(config)
                 train = (sys.executable, "-m", "gac_dmc.train", f"--config={config_file}",
                          f"--config.task={task}", f"--config.agent.name={agent}",
                          f"--config.seed={seed}", f"--config.num_threads={threads}", *overrides,
-                         f"--workdir={workdir}")
+                         f"--workdir={workdir}", *resume)
                 # The job starts the evaluator first; the trainer then creates the run.
                 evaluate = (sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={workdir}",
                             "--wait_for_run", *shlex.split(eval_flags))
                 runs.append(Run(task, agent, seed, workdir, train, evaluate))
+    if not allow_config_change:
+        refuse_other_configs(runs, configs)
     return runs
 
 
@@ -259,7 +274,7 @@ def failure_reason(log: str, error: Exception) -> str:
     """Why a job failed, in one line: the last one-line error of our programs in its log (the
     trainer writes there), else the exception the job raised, not submitit's pointers to logs."""
     with contextlib.suppress(OSError), open(log, errors="replace") as f:
-        ours = [line.strip() for line in f if re.match(r"gac_dmc[\w.]*: ", line)]
+        ours = [line.strip() for line in f if re.match(r"gac_dmc[\w.]*: error: ", line)]
         if ours:
             return ours[-1]
     raised = [line for line in str(error).splitlines() if re.match(r"\w+(Error|Exception): ", line)]
@@ -339,7 +354,7 @@ def main(argv: list[str]) -> None:
             check_slurm_time()
         runs = build_grid(_CONFIG.value, _OVERRIDES, _TASKS.value, _AGENTS.value,
                           parse_seeds(_SEEDS.value), _ROOT.value, _THREADS.value,
-                          _EVAL_FLAGS.value)
+                          _EVAL_FLAGS.value, _ALLOW_CHANGE.value)
     except ConfigError as e:
         sys.exit(f"sweep: error: {e}")
     folder = os.path.join(os.path.abspath(_ROOT.value), ".submitit")

@@ -305,26 +305,38 @@ def test_plot_and_compare_read_a_results_csv_and_mark_the_anchors(tmp_path):
     proc = run_module("gac_dmc.plot", csv_path, "--curve=gac:base", "--curve=sac:other",
                       f"--output={out}")
     assert proc.returncode == 0 and proc.stdout.strip() == f"wrote {out} (6 runs)", proc.stderr
-    for module, flag in (("gac_dmc.plot", f"--output={csv_path}/x.png"),
-                         ("gac_dmc.compare", f"--output_dir={csv_path}/x")):
-        proc = run_module(module, csv_path, flag)  # a folder inside a file: cannot be written
-        lines = proc.stderr.strip().splitlines()
-        assert proc.returncode == 1 and len(lines) == 1, lines
-        assert lines[0].startswith(f"{module}: error: {csv_path}"), lines
+    proc = run_module("gac_dmc.plot", csv_path, f"--output={csv_path}/x.png")  # inside a file
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and len(lines) == 1, lines
+    assert lines[0].startswith(f"gac_dmc.plot: error: {csv_path}"), lines
     proc = run_module("gac_dmc.plot", csv_path, "--curve=gac", f"--output={out}")
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
         "gac_dmc.plot: error: --curve takes agent:variant, e.g. 'sac:base'; got ['gac']"]
     proc = run_module("gac_dmc.plot", csv_path, "--variant=none", f"--output={out}")
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
-        f"gac_dmc.plot: error: no rows of variant 'none' in {csv_path}; its variants: base, other"]
-    proc = run_module("gac_dmc.plot", csv_path, "--curve=gac:base", "--curve=td3:base",
-                      f"--output={out}")
-    assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
-        f"gac_dmc.plot: error: no rows of agent 'td3' in variant 'base' in {csv_path}; td3's "
-        "variants there: none"]
+        f"gac_dmc.plot: error: no rows of variant 'none' in {csv_path}; variants there: base, "
+        "other"]
     proc = run_module("gac_dmc.plot", csv_path, "--tasks=cheetah-run", f"--output={out}")
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
         f"gac_dmc.plot: error: no curves of cheetah-run in {csv_path}; it has walker-run"]
+
+
+def test_a_variant_or_curve_that_no_csv_holds_is_named_with_what_they_hold(tmp_path):
+    from gac_dmc import results
+    from gac_dmc.curves import load_groups
+
+    csv_path = str(tmp_path / "learning.csv")
+    results.append(csv_path, [_row("walker-run", "gac", 0, 0, 1.0, variant)
+                              for variant in ("base", "other")])
+    assert set(load_groups([csv_path], ["base"], [("gac", "base")])["walker-run"]) == {"gac"}
+    for variants, curves, message in (
+            (["none"], [], "no rows of variant 'none' in .*; variants there: base, other$"),
+            ([], [("td3", "base")], "no rows of agent 'td3' in variant 'base' in .*; td3's "
+                                    "variants there: none$"),
+            (["base"], [("gac", "other")], "the curve gac:other is of a variant that --variant "
+                                           r"leaves out \(base\)$")):
+        with pytest.raises(results.ResultsError, match=message):
+            load_groups([csv_path], variants, curves)
 
 
 def test_training_diagnostics_are_means_since_the_previous_evaluation(tmp_path):

@@ -198,6 +198,8 @@ def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):
     (("--num_episodes=0",), "--num_episodes and --poll_seconds must be positive"),
     ((), "pass --workdir=<run folder>"),
     (("--workdir=x", "--once", "--wait_for_run"), "--wait_for_run is for following a run"),
+    (("--workdir=x", "--video_height=15"), "--video_height and --video_width must be even and "
+                                           "positive (H.264 halves the colour planes), got 15"),
     (("--workdir=x", "--video_samples=-1"), "--video_samples must be >= 0"),
     (("--workdir=x", "--video_shadow_size=0"), "--video_samples must be >= 0 and "
                                                "--video_shadow_size >= 1, got None and 0"),

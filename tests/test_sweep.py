@@ -147,8 +147,13 @@ def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_n
     other = subprocess.run(sweep_command(root, "--config.agent.tau=0.01"), cwd=REPO,
                            capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert other.returncode == 1 and other.stderr.strip().splitlines() == [
-        f"sweep: error: {runs[0].root} holds a run of another config (agent.tau: 0.005 -> 0.01); "
-        "sweep it with the settings it ran with, or into another --root"]
+        f"sweep: error: 2 run folders, first {runs[0].root} (agent.tau: 0.005 -> 0.01), hold runs "
+        "of another config; sweep with the settings they ran with, into another --root, or with "
+        "--allow_config_change to resume them with this config"]
+    allowed = subprocess.run(sweep_command(root, "--config.agent.tau=0.01", "--allow_config_change",
+                                           "--dry_run"),
+                             cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert allowed.returncode == 0 and allowed.stdout.count("--allow_config_change") == 2
 
     status = subprocess.run([sys.executable, "launch/status.py", f"--root={root}"], cwd=REPO,
                             capture_output=True, text=True, timeout=HANG_GUARD_S)
