@@ -56,6 +56,9 @@ _POLL = flags.DEFINE_float("poll_seconds", 10.0, "How often to look for new chec
 _WAIT_FOR_RUN = flags.DEFINE_bool(
     "wait_for_run", False, "Following: wait for a trainer to start the run (write its config.json) "
     "instead of refusing a folder that is not a run yet.")
+_CHECK_FLAGS = flags.DEFINE_bool(
+    "check_flags", False, "Check the flags' values and exit, scoring nothing: what a sweep does "
+    "with its --eval_flags before it starts any job.")
 
 
 class EvalError(RuntimeError):
@@ -227,9 +230,29 @@ class Evaluator:
 _RERUN = "then rerun: what is in scores.jsonl stays, the rest is scored then"
 
 
+def check_flags() -> None:
+    """Flag values that cannot work, as an EvalError, before anything is loaded or written."""
+    if _NUM_EPISODES.value <= 0 or (_VIDEO_EVERY.value or 0) < 0 or _POLL.value <= 0:
+        raise EvalError("--num_episodes and --poll_seconds must be positive, --video_every >= 0")
+    if _HEIGHT.value < 2 or _WIDTH.value < 2 or _HEIGHT.value % 2 or _WIDTH.value % 2:
+        raise EvalError(f"--video_height and --video_width must be even and positive (H.264 "
+                        f"halves the colour planes), got {_HEIGHT.value} and {_WIDTH.value}")
+    if (_SAMPLES.value or 0) < 0 or (_SHADOW_SIZE.value is not None and _SHADOW_SIZE.value < 1):
+        raise EvalError("--video_samples must be >= 0 and --video_shadow_size >= 1, got "
+                        f"{_SAMPLES.value} and {_SHADOW_SIZE.value}")
+    if _WAIT_FOR_RUN.value and _ONCE.value:
+        raise EvalError("--wait_for_run is for following a run; it does not go with --once")
+
+
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         sys.exit(f"gac_dmc.evaluate: error: unexpected arguments {argv[1:]}; use --flag=value")
+    try:
+        check_flags()
+    except EvalError as e:
+        sys.exit(f"gac_dmc.evaluate: error: {e}")
+    if _CHECK_FLAGS.value:
+        return
     logging.set_verbosity(logging.WARNING)
     signal.signal(signal.SIGINT, _CtrlC.handle)
     try:
@@ -240,16 +263,6 @@ def main(argv: list[str]) -> None:
 
     torch.set_num_threads(1)  # acting with one small MLP gains nothing from more; the trainer does
     try:
-        if _NUM_EPISODES.value <= 0 or (_VIDEO_EVERY.value or 0) < 0 or _POLL.value <= 0:
-            raise EvalError("--num_episodes and --poll_seconds must be positive, --video_every >= 0")
-        if _HEIGHT.value < 2 or _WIDTH.value < 2 or _HEIGHT.value % 2 or _WIDTH.value % 2:
-            raise EvalError(f"--video_height and --video_width must be even and positive (H.264 "
-                            f"halves the colour planes), got {_HEIGHT.value} and {_WIDTH.value}")
-        if (_SAMPLES.value or 0) < 0 or (_SHADOW_SIZE.value is not None and _SHADOW_SIZE.value < 1):
-            raise EvalError("--video_samples must be >= 0 and --video_shadow_size >= 1, got "
-                            f"{_SAMPLES.value} and {_SHADOW_SIZE.value}")
-        if _WAIT_FOR_RUN.value and _ONCE.value:
-            raise EvalError("--wait_for_run is for following a run; it does not go with --once")
         if _CHECKPOINT.value and _CHECKPOINT.value.isdigit() and not os.path.exists(
                 _CHECKPOINT.value):
             raise EvalError(f"--checkpoint={_CHECKPOINT.value} names no folder; it takes a policy "

@@ -16,6 +16,7 @@ import os
 import re
 import shlex
 import signal
+import subprocess
 import sys
 import time
 from typing import TYPE_CHECKING
@@ -108,6 +109,21 @@ def load_config(config_file: str, overrides: list[str]):
     return values.config
 
 
+def check_eval_flags(eval_flags: str) -> None:
+    """The evaluators' flags checked by the evaluator itself, before any job starts: a bad one
+    would otherwise end each job only after its trainer had run to the end."""
+    try:
+        words = shlex.split(eval_flags)
+    except ValueError as e:
+        raise ConfigError(f"--eval_flags={eval_flags!r} is not a command line: {e}") from None
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", *words, "--wait_for_run",
+                           "--check_flags"], capture_output=True, text=True)
+    if proc.returncode:
+        problem = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
+        raise ConfigError(f"--eval_flags={eval_flags!r}: "
+                          f"{problem.removeprefix('gac_dmc.evaluate: error: ')}")
+
+
 def refuse_other_configs(runs: list[Run], configs: list) -> None:
     """Run folders that hold runs of another config are not this grid's runs: a sweep with a
     changed override and the same --root would count them as finished, or their trainers refuse
@@ -137,6 +153,7 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
             raise ConfigError(f"{override.split('=')[0]} is set by the sweep: use --tasks, "
                               "--agents and --seeds")
     base = load_config(config_file, overrides)
+    check_eval_flags(eval_flags)
     path, sep, arg = config_file.partition(":")
     config_file = f"{os.path.abspath(path)}{sep}{arg}"  # jobs may start in another directory
     runs, configs = [], []

@@ -73,6 +73,10 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--agents=gac,ppo",), "unknown agent 'ppo'"),
             (("--config.seed=3",), "--config.seed is set by the sweep"),
             (("--config=configs/missing.py",), "--config=configs/missing.py: no such config file"),
+            (("--eval_flags=--num_episode=3 --video_every=0",),
+             "--eval_flags='--num_episode=3 --video_every=0': Unknown command line flag "
+             "'num_episode'"),
+            (("--eval_flags='--video_every",), "is not a command line: No closing quotation"),
             (("--config.batch_size=0",), "config.batch_size must be positive"),
             (("--executor=slurm", "--dry_run", "--sbatch=reservation"),
              "--sbatch='reservation' must be name=value"),
