@@ -13,12 +13,13 @@ from gac_dmc.workdir import RunPaths, read_json
 
 @dataclasses.dataclass
 class RunStatus:
-    state: str  # pending | running | stopped | evaluating | done
+    state: str  # pending | running | stopped | failed | evaluating | done
     env_steps: int
     last_return: float | None
     best_return: float | None
     scored: int
     policy_checkpoints: int
+    error: str | None = None  # a failed trainer's one-line error
 
 
 def _locked(path: str) -> bool:
@@ -54,6 +55,8 @@ def run_status(workdir: str) -> RunStatus:
         state = "evaluating"
     elif _locked(paths.lock):
         state = "running"
+    elif os.path.exists(paths.failed):
+        state = "failed"
     elif policy_steps:
         state = "stopped"
     else:
@@ -61,4 +64,15 @@ def run_status(workdir: str) -> RunStatus:
     return RunStatus(state=state, env_steps=env_steps,
                      last_return=ok[-1]["return_mean"] if ok else None,
                      best_return=max((r["return_mean"] for r in ok), default=None),
-                     scored=len(scored), policy_checkpoints=len(policy_steps))
+                     scored=len(scored), policy_checkpoints=len(policy_steps),
+                     error=_failure(paths.failed) if state == "failed" else None)
+
+
+def _failure(path: str) -> str:
+    """The error a FAILED file records (written whole, but a person may have edited it)."""
+    try:
+        content = read_json(path)
+    except (OSError, ValueError):
+        content = None
+    error = content.get("error") if isinstance(content, dict) else None
+    return error if isinstance(error, str) else f"{path} holds no error line"

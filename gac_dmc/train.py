@@ -6,6 +6,7 @@ SIGINT save one and exit with 128 + the signal number. See WORKSPACE.md for what
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import datetime
 import math
@@ -13,7 +14,7 @@ import os
 import signal
 import sys
 import time
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 from absl import flags, logging
@@ -392,13 +393,24 @@ def main(argv: list[str]) -> None:
     from gac_dmc.checkpointing import CheckpointWriteError, IncompatibleCheckpoint
     from gac_dmc.metrics import RowsError
 
+    with contextlib.suppress(FileNotFoundError):
+        os.remove(paths.failed)  # an earlier start's; this one may get further
     try:
         sys.exit(Trainer(config, paths).run())
     except (Diverged, IncompatibleCheckpoint, RowsError, LinkInRunFolder) as e:
-        sys.exit(f"gac_dmc.train: error: {e}")
+        fail(paths, f"gac_dmc.train: error: {e}")
     except (CheckpointWriteError, OSError) as e:
-        sys.exit(f"gac_dmc.train: error: {e}; earlier checkpoints are intact: free space or fix "
-                 "permissions, then rerun the same command to resume")
+        fail(paths, f"gac_dmc.train: error: {e}; earlier checkpoints are intact: free space or fix "
+                    "permissions, then rerun the same command to resume")
+
+
+def fail(paths: RunPaths, message: str) -> NoReturn:
+    """Ends the trainer with its one-line error, which FAILED keeps for launch/status.py."""
+    with contextlib.suppress(OSError):  # a full disk may not take even this
+        write_json_atomic(paths.failed, {
+            "error": message,
+            "failed_at": datetime.datetime.now(datetime.timezone.utc).isoformat()})
+    sys.exit(message)
 
 
 if __name__ == "__main__":

@@ -53,6 +53,10 @@ class RunPaths:
         return self._join("DONE")
 
     @property
+    def failed(self) -> str:
+        return self._join("FAILED")
+
+    @property
     def lock(self) -> str:
         return self._join("trainer.lock")
 

@@ -60,6 +60,8 @@ def main(argv: list[str]) -> None:
         if jobs is not None:
             line += f"  {jobs.get(run, '-')}"
         print(line)
+        if s.error:
+            print(f"  {s.error}")
 
 
 if __name__ == "__main__":

@@ -211,6 +211,7 @@ def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_p
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "became nan at env step" in lines[0], lines
     paths = RunPaths(workdir)
+    assert json.load(open(paths.failed))["error"] == lines[0]
     assert finalized_steps(paths.checkpoints) == []
     for step in finalized_steps(paths.policy):
         tree, _ = restore_path(os.path.join(paths.policy, str(step)))

@@ -166,13 +166,25 @@ def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_n
     assert "1200" in lines[1] and "4/4" in lines[1]
 
 
-def test_a_failed_run_is_reported_with_its_trainers_own_line(tmp_path):
+def test_a_failed_run_is_reported_with_its_own_line_and_resumes_once_fixed(tmp_path):
     root = tmp_path / "sweep"
-    proc = subprocess.run(sweep_command(root, "--agents=sac", "--config.agent.critic_lr=1e12",
-                                        "--config.agent.actor_lr=1e12"),
-                          cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
+    diverging = ("--agents=sac", "--config.agent.critic_lr=1e12", "--config.agent.actor_lr=1e12")
+    proc = subprocess.run(sweep_command(root, *diverging), cwd=REPO, capture_output=True,
+                          text=True, timeout=HANG_GUARD_S)
     assert proc.returncode == 1
     failed, last = proc.stderr.strip().splitlines()[-2:]
+    error = failed.split(": ", 1)[1].rsplit(" (log: ", 1)[0]
     assert failed.startswith(f"FAILED {root}/walker-walk/sac/seed0: gac_dmc.train: error: ") \
-        and "became nan at env step" in failed, failed
+        and "became nan at env step" in error, failed
     assert last == "sweep: 1 of 1 runs did not finish; rerun the same command to resume"
+    status = subprocess.run([sys.executable, "launch/status.py", f"--root={root}"], cwd=REPO,
+                            capture_output=True, text=True, timeout=HANG_GUARD_S)
+    lines = status.stdout.strip().splitlines()
+    assert " failed " in lines[1] and lines[2] == f"  {error}", lines
+    # Fixed: the run goes on from its last finite checkpoint (here none yet) at sane rates.
+    fixed = subprocess.run(sweep_command(root, "--agents=sac", "--allow_config_change"), cwd=REPO,
+                           capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert fixed.returncode == 0, fixed.stderr
+    run = RunPaths(str(root / "walker-walk" / "sac" / "seed0"))
+    assert os.path.exists(run.done) and not os.path.exists(run.failed)
+    assert len(open(run.config_changes).read().splitlines()) == 1
