@@ -11,8 +11,6 @@ from typing import Callable
 
 from absl import app, flags, logging
 
-from gac_dmc.config import ConfigError
-
 
 def refuse_repeated_tuple_overrides(argv: list[str], flag_values: flags.FlagValues) -> None:
     """A tuple field given twice is refused: ml_collections would join the values, turning
@@ -99,6 +97,8 @@ def run_app(main: Callable[[list[str]], None], prog: str,
 
 def parse_seeds(text: str) -> list[int]:
     """'0-2,7' -> [0, 1, 2, 7]."""
+    from gac_dmc.config import ConfigError  # here: the config module loads torch
+
     seeds: list[int] = []
     try:
         for part in text.split(","):

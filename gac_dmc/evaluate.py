@@ -19,7 +19,6 @@ from absl import flags, logging
 
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import run_app
-from gac_dmc.config import ConfigError, read_saved
 from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.metrics import RowsError
@@ -166,6 +165,7 @@ class Evaluator:
     """Scores a run's policy checkpoints into <workdir>/eval, resuming from its own rows."""
 
     def __init__(self, paths: RunPaths):
+        from gac_dmc.config import read_saved
         from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
         from gac_dmc.video import remove_partial_videos
 
@@ -260,6 +260,8 @@ def main(argv: list[str]) -> None:
     except GLConfigError as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
     import torch
+
+    from gac_dmc.config import ConfigError  # after --check_flags: the config module loads torch
 
     torch.set_num_threads(1)  # acting with one small MLP gains nothing from more; the trainer does
     try:

@@ -109,15 +109,18 @@ def load_config(config_file: str, overrides: list[str]):
     return values.config
 
 
+def eval_flag_words(eval_flags: str) -> list[str]:
+    try:
+        return shlex.split(eval_flags)
+    except ValueError as e:
+        raise ConfigError(f"--eval_flags={eval_flags!r} is not a command line: {e}") from None
+
+
 def check_eval_flags(eval_flags: str) -> None:
     """The evaluators' flags checked by the evaluator itself, before any job starts: a bad one
     would otherwise end each job only after its trainer had run to the end."""
-    try:
-        words = shlex.split(eval_flags)
-    except ValueError as e:
-        raise ConfigError(f"--eval_flags={eval_flags!r} is not a command line: {e}") from None
-    proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", *words, "--wait_for_run",
-                           "--check_flags"], capture_output=True, text=True)
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", *eval_flag_words(eval_flags),
+                           "--wait_for_run", "--check_flags"], capture_output=True, text=True)
     if proc.returncode:
         problem = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
         raise ConfigError(f"--eval_flags={eval_flags!r}: "
@@ -153,11 +156,11 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
             raise ConfigError(f"{override.split('=')[0]} is set by the sweep: use --tasks, "
                               "--agents and --seeds")
     base = load_config(config_file, overrides)
-    check_eval_flags(eval_flags)
     path, sep, arg = config_file.partition(":")
     config_file = f"{os.path.abspath(path)}{sep}{arg}"  # jobs may start in another directory
     runs, configs = [], []
     resume = ("--allow_config_change",) if allow_config_change else ()
+    eval_words = eval_flag_words(eval_flags)
     for task in tasks:
         for agent in agents:
             for seed in seeds:
@@ -172,8 +175,9 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                          f"--workdir={workdir}", *resume)
                 # The job starts the evaluator first; the trainer then creates the run.
                 evaluate = (sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={workdir}",
-                            "--wait_for_run", *shlex.split(eval_flags))
+                            "--wait_for_run", *eval_words)
                 runs.append(Run(task, agent, seed, workdir, train, evaluate))
+    check_eval_flags(eval_flags)
     if not allow_config_change:
         refuse_other_configs(runs, configs)
     return runs
