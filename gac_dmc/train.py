@@ -29,6 +29,7 @@ from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, read_json,
                              write_json_atomic)
 
+
 def define_flags() -> None:
     """The trainer's flags, defined when it runs: ml_collections applies the --config.<field>
     overrides while defining --config, so a bad one ends the program here, never on import."""

@@ -110,6 +110,7 @@ def load_config(config_file: str, overrides: list[str]):
 
 
 def eval_flag_words(eval_flags: str) -> list[str]:
+    """--eval_flags as the words of a command line, or a ConfigError saying why it is not one."""
     try:
         return shlex.split(eval_flags)
     except ValueError as e:
