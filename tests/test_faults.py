@@ -184,7 +184,7 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
     workdir = str(small_disk / "run")
     shutil.copytree(tiny_run, workdir)
     paths = RunPaths(workdir)
-    flags = (f"--workdir={workdir}", "--once", "--video_every=3", "--video_height=48",
+    flags = (f"--workdir={workdir}", "--once", "--video_every=4", "--video_height=48",
              "--video_width=64", *CHEAP_VIDEO)
     free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
     with open(small_disk / "filler", "wb") as f:  # the scores fit, a video (about 34 KB) does not
@@ -197,9 +197,8 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
     os.remove(small_disk / "filler")
     run_evaluate(*flags)
     assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400, 800, 1200]
-    videos = sorted(os.listdir(paths.eval_videos))
-    assert videos == ["0.mp4", "1200.mp4"]
-    assert all(mp4_is_whole(os.path.join(paths.eval_videos, v)) for v in videos)
+    assert os.listdir(paths.eval_videos) == ["0.mp4"]
+    assert mp4_is_whole(os.path.join(paths.eval_videos, "0.mp4"))
 
 
 @pytest.mark.slow

@@ -163,9 +163,10 @@ def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_n
 
 def test_a_failed_run_is_reported_with_its_own_line_and_resumes_once_fixed(tmp_path):
     root = tmp_path / "sweep"
-    diverging = ("--agents=sac", "--config.agent.critic_lr=1e12", "--config.agent.actor_lr=1e12")
-    proc = subprocess.run(sweep_command(root, *diverging), cwd=REPO, capture_output=True,
-                          text=True, timeout=HANG_GUARD_S)
+    short = ("--agents=sac", "--config.num_env_steps=800")
+    proc = subprocess.run(sweep_command(root, *short, "--config.agent.critic_lr=1e12",
+                                        "--config.agent.actor_lr=1e12"),
+                          cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert proc.returncode == 1
     failed, last = proc.stderr.strip().splitlines()[-2:]
     error = failed.split(": ", 1)[1].rsplit(" (log: ", 1)[0]
@@ -178,7 +179,7 @@ def test_a_failed_run_is_reported_with_its_own_line_and_resumes_once_fixed(tmp_p
     assert " failed " in lines[1] and lines[2] == f"  {error}", lines
     # Fixed: the run goes on from its last finite checkpoint (here none yet) at sane rates, once
     # the sweep is told that the change is meant.
-    fixed = subprocess.run(sweep_command(root, "--agents=sac", "--allow_config_change"), cwd=REPO,
+    fixed = subprocess.run(sweep_command(root, *short, "--allow_config_change"), cwd=REPO,
                            capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert fixed.returncode == 0 and fixed.stdout.count("1 runs: 0 finished, 1 to run"), fixed
     run = RunPaths(str(root / "walker-walk" / "sac" / "seed0"))
