@@ -4,7 +4,8 @@
       --agents=gac,sac --seeds=0-4 --root=runs/walker-grid --executor=local [--config.x=...]
 
 Each run is one job: a trainer and an evaluator following its workdir <root>/<task>/<agent>/seed<s>.
-Rerunning the same sweep skips finished runs and resumes the others from their checkpoints.
+Rerunning the same sweep skips finished runs and resumes the others from their checkpoints; a
+root whose runs were made with another config is refused (--allow_config_change resumes them).
 Arguments of the form --config.<field>=<value> are passed to every trainer.
 """
 
