@@ -66,7 +66,7 @@ def test_any_other_trainer_failure_is_an_error_and_stops_the_evaluator(tmp_path)
     assert run_job._CHILDREN["eval"].wait() == -signal.SIGTERM
 
 
-def test_an_evaluator_failure_names_the_evaluators_own_last_line(tmp_path):
+def test_an_evaluator_failure_names_the_evaluators_own_error_line(tmp_path):
     evaluator = [sys.executable, "-c", "import sys; print('step 0'); sys.exit('gac_dmc.evaluate: "
                  "error: planted')"]
     job = run_job.TrainAndEvaluate([sys.executable, "-c", "pass"], evaluator, str(tmp_path))
