@@ -118,11 +118,11 @@ def eval_flag_words(eval_flags: str) -> list[str]:
         raise ConfigError(f"--eval_flags={eval_flags!r} is not a command line: {e}") from None
 
 
-def check_eval_flags(eval_flags: str) -> None:
-    """The evaluators' flags checked by the evaluator itself, before any job starts: a bad one
-    would otherwise end each job only after its trainer had run to the end."""
-    proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", *eval_flag_words(eval_flags),
-                           "--wait_for_run", "--check_flags"], capture_output=True, text=True)
+def check_eval_flags(eval_flags: str, words: list[str]) -> None:
+    """The evaluators' flags (`words` of eval_flags) checked by the evaluator itself, before any
+    job starts: a bad one would otherwise end each job only after its trainer had run to the end."""
+    proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", *words, "--wait_for_run",
+                           "--check_flags"], capture_output=True, text=True)
     if proc.returncode:
         problem = (proc.stderr.strip().splitlines() or [f"exit status {proc.returncode}"])[-1]
         raise ConfigError(f"--eval_flags={eval_flags!r}: "
@@ -179,7 +179,7 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                 evaluate = (sys.executable, "-m", "gac_dmc.evaluate", f"--workdir={workdir}",
                             "--wait_for_run", *eval_words)
                 runs.append(Run(task, agent, seed, workdir, train, evaluate))
-    check_eval_flags(eval_flags)
+    check_eval_flags(eval_flags, eval_words)
     if not allow_config_change:
         refuse_other_configs(runs, configs)
     return runs
