@@ -8,11 +8,7 @@ from typing import Any
 
 import ml_collections
 
-from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, readers
-from gac_dmc.agents.base import TARGET_INITS, WARMUP_ACTIONS
-from gac_dmc.agents.gac import PI_E_FROM, Q_CHOICES
-from gac_dmc.agents.sac import TEMPERATURE_LOSSES, UPDATE_ORDERS
-from gac_dmc.networks import INITS, LOG_STD_SQUASHES
+from gac_dmc.agents import AGENTS, CHOICES, FIELDS, TRAINER_FIELDS, readers
 
 # Fields that change how fast a run goes, and at most the float rounding of what it computes (the
 # thread count changes how matmuls and QR sum); a resumed run may change them without
@@ -272,13 +268,10 @@ def validate(config: ml_collections.ConfigDict) -> None:
                  "exploration_noise", "weight_decay"):
         if config.agent[name] < 0:
             raise ConfigError(f"config.agent.{name} must be >= 0, got {config.agent[name]}")
-    for name, choices in (("q_choice", Q_CHOICES), ("pi_e_from", PI_E_FROM),
-                          ("warmup_actions", (*WARMUP_ACTIONS, None)),  # None: the agent's
-                          ("init", INITS), ("target_init", TARGET_INITS),
-                          ("log_std_squash", LOG_STD_SQUASHES),
-                          ("update_order", UPDATE_ORDERS), ("temperature_loss", TEMPERATURE_LOSSES)):
-        if config.agent[name] not in choices:
-            shown = ", ".join(c for c in choices if c is not None)
+    for name, choices in CHOICES.items():
+        if config.agent[name] not in choices and not (name == "warmup_actions"
+                                                      and config.agent[name] is None):
+            shown = ", ".join(choices)
             raise ConfigError(f"config.agent.{name} must be one of {shown}, got "
                               f"{config.agent[name]!r}")
     if not config.agent.log_std_min < config.agent.log_std_max:

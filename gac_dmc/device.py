@@ -29,3 +29,12 @@ def native_bf16(device: str) -> bool:
         return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch.cpu, torch >= 2.3
     return any(getattr(torch.cpu, probe, lambda: False)() for probe in probes)
+
+
+def slow_bf16_warning(bf16: bool, device: str) -> str | None:
+    """What to tell a run with agent.bf16 on where `device` would emulate it, else None."""
+    if not bf16 or native_bf16(device):
+        return None
+    return (f"agent.bf16 is on, but this {device} has no bf16 in hardware, and emulated bf16 "
+            "updates run many times slower than fp32; train with --config.agent.bf16=false (a run "
+            "that used bf16 also needs --allow_config_change)")

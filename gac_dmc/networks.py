@@ -9,9 +9,6 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-INITS = ("default", "orthogonal", "rlkit")
-LOG_STD_SQUASHES = ("clip", "tanh")
-
 
 class EnsembleLinear(nn.Module):
     """E independent linear layers applied as one batched matmul: [E, B, in] -> [E, B, out]."""

@@ -1,4 +1,7 @@
-"""Seeding and saving the process-wide RNGs (python, numpy's legacy global, torch)."""
+"""Seeding and saving the process-wide RNGs (python, numpy's legacy global, torch).
+
+torch loads only in the functions that touch its generators: environments use the numpy helpers,
+and config validation loads environments, without torch."""
 
 from __future__ import annotations
 
@@ -6,11 +9,12 @@ import random
 from typing import Any
 
 import numpy as np
-import torch
 
 
 def seed_global_rngs(seed: int) -> None:
     """Seeds every process-wide generator, for any library code that draws from them."""
+    import torch
+
     random.seed(seed)
     np.random.seed(seed)
     torch.manual_seed(seed)
@@ -29,6 +33,8 @@ def mt19937_from_tree(tree: dict[str, Any]) -> tuple:
 
 
 def global_rng_state() -> dict[str, Any]:
+    import torch
+
     version, internal, gauss = random.getstate()
     state = {"python": {"version": version, "internal": np.asarray(internal, dtype=np.int64),
                         "gauss": gauss},
@@ -40,6 +46,8 @@ def global_rng_state() -> dict[str, Any]:
 
 
 def set_global_rng_state(state: dict[str, Any]) -> None:
+    import torch
+
     py = state["python"]
     random.setstate((int(py["version"]), tuple(int(x) for x in py["internal"]), py["gauss"]))
     np.random.set_state(mt19937_from_tree(state["numpy"]))

@@ -22,7 +22,7 @@ from ml_collections import ConfigDict, config_flags
 
 from gac_dmc.cli import flag_argument, run_app, unknown_field_message
 from gac_dmc.config import ConfigError, config_to_dict, require_config_file, validate
-from gac_dmc.device import resolve_device
+from gac_dmc.device import resolve_device, slow_bf16_warning
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.progress import RemainingTime
@@ -383,11 +383,14 @@ def main(argv: list[str]) -> None:
         sys.exit("gac_dmc.train: error: " + " ".join(str(e).split()))
     try:
         validate(config)
-        resolve_device(config.device)  # here, not on a sweep's submitting host, which may lack it
+        device = resolve_device(config.device)  # here, not on a sweep's host, which may lack it
         paths, _lock = prepare_workdir(config, flags.FLAGS.workdir or default_workdir(config),
                                        flags.FLAGS.allow_config_change)
     except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
+    warning = slow_bf16_warning(config.agent.bf16, device)
+    if warning:
+        print(f"gac_dmc.train: warning: {warning}", file=sys.stderr, flush=True)
     if os.path.exists(paths.done):
         print(f"{paths.root} already finished ({paths.done}); nothing to do")
         return

@@ -158,7 +158,7 @@ def config_changes(config: Any, saved: dict | None) -> dict[str, list]:
     """How config differs from a run's saved config.json ({} for a new run), once the fields it
     leaves to the run (agent.bf16 and agent.warmup_actions None) are resolved in place: as the run
     used them so far, else the hardware's precision and the agent's paper's warm-up."""
-    from gac_dmc.agents import AGENTS
+    from gac_dmc.agents import agent_class
     from gac_dmc.config import config_differences, config_to_dict, upgrade_saved
     from gac_dmc.device import native_bf16, resolve_device
 
@@ -168,7 +168,7 @@ def config_changes(config: Any, saved: dict | None) -> dict[str, list]:
                              else native_bf16(resolve_device(config.device)))
     if config.agent.warmup_actions is None:
         config.agent.warmup_actions = used.get("warmup_actions",
-                                               AGENTS[config.agent.name].PAPER_WARMUP_ACTIONS)
+                                               agent_class(config.agent.name).PAPER_WARMUP_ACTIONS)
     return config_differences(saved, config_to_dict(config)) if saved is not None else {}
 
 

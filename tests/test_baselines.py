@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from conftest import ACT, OBS, assert_same, batch, run_evaluate, run_train, tiny
-from gac_dmc.agents import AGENTS, GAC, OAC, RRS, TD3
+from gac_dmc.agents import AGENTS, GAC, OAC, RRS, TD3, agent_class
 from gac_dmc.agents.gac import greedy_exploration
 from gac_dmc.agents.oac import optimistic_mean
 from gac_dmc.checkpointing import CheckpointStore, split_tree
@@ -282,12 +282,12 @@ def test_three_critics_take_the_min_over_all_in_the_target():
 def test_state_round_trip_continues_identically(name):
     rng = np.random.default_rng(7)
     batches = [batch(rng) for _ in range(4)]
-    a = tiny(AGENTS[name])
+    a = tiny(agent_class(name))
     a.update(batches[0])  # an odd update count: TD3's next update is a critic step only
     a.on_episode_end(5000)
     state = a.state()
     split_tree(state)  # numpy arrays and JSON scalars only
-    b = tiny(AGENTS[name])
+    b = tiny(agent_class(name))
     b.load_state(state)
     obs = batches[0]["obs"][0]
     assert [a.update(x) for x in batches[1:]] == [b.update(x) for x in batches[1:]]

@@ -1,5 +1,6 @@
 import os
 import subprocess
+import sys
 
 import pytest
 
@@ -14,6 +15,22 @@ def test_defaults_are_valid_and_match_the_paper():
     a = config.agent
     assert (a.num_samples, a.sample_range, a.beta) == (32, 7.0, 1.0)
     assert config.action_repeat == 2 and config.warmup_steps == 10_000
+
+
+@pytest.mark.slow
+def test_validating_a_config_and_a_sweeps_dry_run_load_no_torch(tmp_path):
+    """torch takes seconds to import: config checks and a sweep's dry run answer without it."""
+    code = ("import runpy, sys\n"
+            "from gac_dmc.config import base_config, validate\n"
+            "validate(base_config())\n"
+            f"sys.argv = ['sweep', '--config=configs/base.py', '--tasks=walker-walk', "
+            f"'--root={tmp_path}', '--dry_run']\n"
+            "try:\n    runpy.run_path('launch/sweep.py', run_name='__main__')\n"
+            "except SystemExit as e:\n    assert e.code in (0, None), e.code\n"
+            "assert 'torch' not in sys.modules\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                          timeout=HANG_GUARD_S)
+    assert proc.returncode == 0 and "1 runs" in proc.stdout, proc.stderr
 
 
 def test_a_task_is_valid_in_either_spelling():
@@ -149,11 +166,11 @@ def test_resume_check_tolerates_fields_added_later_at_their_default():
 def test_each_agent_reads_exactly_its_listed_fields_and_every_field_has_a_reader():
     import inspect
 
-    from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS
+    from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, agent_class
 
-    for name, cls in AGENTS.items():
+    for name in AGENTS:
         accepted = set()
-        for klass in cls.__mro__:
+        for klass in agent_class(name).__mro__:
             if "__init__" in vars(klass):
                 accepted |= {p.name for p in inspect.signature(klass.__init__).parameters.values()
                              if p.kind is p.KEYWORD_ONLY or p.default is not p.empty}
@@ -248,3 +265,14 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
     on_gpu = base_config()
     on_gpu.device = "cuda"
     assert config_changes(on_gpu, saved) == {} and on_gpu.agent.bf16 is False
+
+
+def test_bf16_where_it_would_be_emulated_is_warned_about():
+    from gac_dmc.device import native_bf16, slow_bf16_warning
+
+    assert slow_bf16_warning(False, "cpu") is None
+    warning = slow_bf16_warning(True, "cpu")
+    assert (warning is None) == native_bf16("cpu")  # an AVX2-only CPU emulates it
+    if warning:
+        assert warning.startswith("agent.bf16 is on, but this cpu has no bf16 in hardware") \
+            and "--config.agent.bf16=false" in warning

@@ -2,20 +2,18 @@
 
 Each agent reads exactly the fields listed for it in FIELDS, passed to its constructor; the
 trainer reads TRAINER_FIELDS for every agent. A field that the chosen agent does not read is
-refused by gac_dmc.config.validate when it is set away from its default.
+refused by gac_dmc.config.validate when it is set away from its default, and a string field
+outside CHOICES always. This module loads no torch: configs validate, and sweeps and their dry
+runs start, without it; an agent's class loads on first use (`agent_class`, or
+`from gac_dmc.agents import GAC`).
 """
 
 from __future__ import annotations
 
+import importlib
 from typing import Any
 
-from gac_dmc.agents.gac import GAC
-from gac_dmc.agents.oac import OAC
-from gac_dmc.agents.rrs import RRS
-from gac_dmc.agents.sac import SAC
-from gac_dmc.agents.td3 import TD3
-
-AGENTS = {"gac": GAC, "sac": SAC, "td3": TD3, "oac": OAC, "rrs": RRS}
+AGENTS = ("gac", "sac", "td3", "oac", "rrs")  # each is module gac_dmc.agents.<name>, class NAME
 
 _NETWORKS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
              "actor_width", "init", "target_init")
@@ -34,6 +32,30 @@ FIELDS = {
     "rrs": _NETWORKS + _TRAINING + _DETERMINISTIC + ("reward_shifts", "redraw_env_steps"),
 }
 TRAINER_FIELDS = ("name", "n_step")  # n_step: the replay's n-step windows, for every agent
+CHOICES = {  # the values of the agents' string fields
+    "q_choice": ("max", "random", "min", "mean"),  # which critic scores pi_E's candidates
+    # When pi_E starts: with the update phase (the paper's), or once the critics have been trained
+    # on a non-zero reward (until then GAC explores as SAC does, and beta_t's epochs count from then).
+    "pi_e_from": ("warmup", "reward"),
+    "warmup_actions": ("policy", "uniform"),  # None in a config: the agent's paper's
+    "init": ("default", "orthogonal", "rlkit"),
+    "target_init": ("copy", "independent"),
+    "log_std_squash": ("clip", "tanh"),
+    "update_order": ("rlkit", "actor_first"),
+    "temperature_loss": ("log_alpha", "alpha"),
+}
+
+
+def agent_class(name: str) -> type:
+    """The class of agent `name` (one of AGENTS), imported now: this is where torch loads."""
+    return getattr(importlib.import_module(f"gac_dmc.agents.{name}"), name.upper())
+
+
+def __getattr__(attr: str) -> type:
+    """`from gac_dmc.agents import GAC` loads the class as agent_class does."""
+    if attr.lower() in AGENTS and attr.isupper():
+        return agent_class(attr.lower())
+    raise AttributeError(f"module {__name__!r} has no attribute {attr!r}")
 
 
 def readers(field: str) -> list[str]:
@@ -50,4 +72,4 @@ def make_agent(agent_config: Any, obs_dim: int, act_dim: int, *, device: str, se
               for k in FIELDS[agent_config.name]}
     if kwargs["bf16"] is None:
         kwargs["bf16"] = native_bf16(device)
-    return AGENTS[agent_config.name](obs_dim, act_dim, **kwargs, device=device, seed=seed)
+    return agent_class(agent_config.name)(obs_dim, act_dim, **kwargs, device=device, seed=seed)

@@ -17,8 +17,6 @@ from gac_dmc.networks import Critic
 from gac_dmc.running_norm import RunningNorm
 
 ACT_MODES = ("warmup", "explore", "eval")
-WARMUP_ACTIONS = ("policy", "uniform")
-TARGET_INITS = ("copy", "independent")
 
 
 def critic_regression(q: torch.Tensor, target: torch.Tensor

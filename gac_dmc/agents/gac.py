@@ -12,13 +12,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from gac_dmc.agents import CHOICES
 from gac_dmc.agents.sac import SAC
 from gac_dmc.networks import Critic
-
-Q_CHOICES = ("max", "random", "min", "mean")
-# When pi_E starts: with the update phase (the paper's), or once the critics have been trained on a
-# non-zero reward (until then GAC explores as SAC does, and beta_t's epochs count from then).
-PI_E_FROM = ("warmup", "reward")
 
 
 def beta_t(beta: float, step: int, epoch_env_steps: int) -> float:
@@ -73,10 +69,9 @@ class GAC(SAC):
                  q_choice: str = "max", greedy: bool = True, pi_e_from: str = "warmup",
                  **sac_kwargs):
         super().__init__(obs_dim, act_dim, **sac_kwargs)
-        if q_choice not in Q_CHOICES:
-            raise ValueError(f"q_choice must be one of {Q_CHOICES}, got {q_choice!r}")
-        if pi_e_from not in PI_E_FROM:
-            raise ValueError(f"pi_e_from must be one of {PI_E_FROM}, got {pi_e_from!r}")
+        for name, value in (("q_choice", q_choice), ("pi_e_from", pi_e_from)):
+            if value not in CHOICES[name]:
+                raise ValueError(f"{name} must be one of {CHOICES[name]}, got {value!r}")
         self.num_samples, self.sample_range = num_samples, sample_range
         self.beta, self.epoch_env_steps = beta, epoch_env_steps
         self.q_choice, self.greedy, self.pi_e_from = q_choice, greedy, pi_e_from

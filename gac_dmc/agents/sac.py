@@ -18,9 +18,6 @@ from gac_dmc import torch_state
 from gac_dmc.agents.base import ACT_MODES, ActorCritic, critic_regression
 from gac_dmc.networks import Actor, Critic, tanh_gaussian_sample
 
-UPDATE_ORDERS = ("rlkit", "actor_first")
-TEMPERATURE_LOSSES = ("log_alpha", "alpha")
-
 
 class SAC(ActorCritic):
     """SAC; GAC and OAC subclass it and change `explore`, how the agent acts while training."""
