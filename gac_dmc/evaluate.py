@@ -202,6 +202,8 @@ class Evaluator:
         except (IncompatibleCheckpoint, VideoWriteError):
             raise  # every checkpoint of the run would fail alike, or another could not be written
         except (CheckpointError, ValueError, OSError) as e:
+            if isinstance(e, OSError) and not _within(e.filename, path):
+                raise  # the machine's (a library, a dm_control asset): the rerun scores this one
             print(f"gac_dmc.evaluate: checkpoint {path} failed: {e}", file=sys.stderr, flush=True)
             row = {"step": step, "status": "failed", "error": str(e), "evaluated_at": time.time()}
         self.writer.write(row)
@@ -228,6 +230,12 @@ class Evaluator:
 
 
 _RERUN = "then rerun: what is in scores.jsonl stays, the rest is scored then"
+
+
+def _within(filename: object, folder: str) -> bool:
+    """Whether an OSError's filename lies in `folder`: a fault of that checkpoint, not the machine."""
+    return isinstance(filename, str) and os.path.abspath(filename).startswith(
+        os.path.join(os.path.abspath(folder), ""))
 
 
 def check_flags() -> None:

@@ -5,6 +5,7 @@ import os
 import shutil
 import signal
 import subprocess
+import sys
 import time
 
 import imageio.v2 as imageio
@@ -73,8 +74,29 @@ def test_a_second_evaluator_on_the_same_workdir_is_refused(run_copy):
     assert not os.path.exists(paths.eval_scores)
 
 
-def test_a_corrupt_checkpoint_is_reported_and_skipped(run_copy):
+_MACHINE_FAULT = """
+import errno, sys
+from gac_dmc import cli, envs, evaluate
+def make_env(*args):
+    raise OSError(errno.ELOOP, "Too many levels of symbolic links", "/venv/suite/walker.xml")
+envs.make_env = make_env
+sys.argv = ["gac_dmc.evaluate", "--workdir=" + sys.argv[1], "--once", "--num_episodes=1",
+            "--video_every=0"]
+cli.run_app(evaluate.main, "gac_dmc.evaluate")
+"""
+
+
+def test_a_corrupt_checkpoint_is_reported_and_skipped_and_a_fault_of_the_machine_stops(run_copy):
     paths = RunPaths(run_copy)
+    # An asset of the machine that cannot be read is no fault of the checkpoints: nothing is
+    # recorded, so the rerun scores them.
+    proc = subprocess.run([sys.executable, "-c", _MACHINE_FAULT, run_copy], cwd=REPO,
+                          capture_output=True, text=True, timeout=HANG_GUARD_S)
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
+        "gac_dmc.evaluate: error: /venv/suite/walker.xml: Too many levels of symbolic links; free "
+        "space or fix permissions, then rerun: what is in scores.jsonl stays, the rest is scored "
+        "then"], proc.stderr
+    assert read_rows(paths.eval_scores) == []
     broken = os.path.join(paths.policy, "400")
     with open(os.path.join(broken, "meta", "metadata"), "w") as f:
         f.write("{not json")
