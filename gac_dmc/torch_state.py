@@ -7,6 +7,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from gac_dmc.adam import Adam
+
 
 def module_to_numpy(module: torch.nn.Module) -> dict[str, np.ndarray]:
     """Parameters and buffers by name, as numpy copies."""
@@ -25,18 +27,16 @@ def module_from_numpy(module: torch.nn.Module, arrays: dict[str, np.ndarray]) ->
     module.load_state_dict({k: torch.from_numpy(np.array(v)) for k, v in arrays.items()})
 
 
-def optimizer_to_numpy(optimizer: torch.optim.Optimizer) -> dict[str, dict[str, np.ndarray]]:
+def optimizer_to_numpy(optimizer: Adam) -> dict[str, dict[str, np.ndarray]]:
     """Per-parameter optimizer state (Adam's step and moments); hyperparameters come from config."""
     return {str(index): {k: v.detach().cpu().numpy().copy() for k, v in slots.items()}
-            for index, slots in optimizer.state_dict()["state"].items()}
+            for index, slots in optimizer.state.items()}
 
 
-def optimizer_from_numpy(optimizer: torch.optim.Optimizer, tree: dict[str, Any]) -> None:
+def optimizer_from_numpy(optimizer: Adam, tree: dict[str, Any]) -> None:
     """Restores the per-parameter state saved by optimizer_to_numpy."""
-    state = {int(index): {k: torch.from_numpy(np.array(v)) for k, v in slots.items()}
-             for index, slots in tree.items()}
-    optimizer.load_state_dict({"state": state,
-                               "param_groups": optimizer.state_dict()["param_groups"]})
+    optimizer.load_state({int(index): {k: torch.from_numpy(np.array(v)) for k, v in slots.items()}
+                          for index, slots in tree.items()})
 
 
 def generator_to_numpy(generator: torch.Generator) -> np.ndarray:

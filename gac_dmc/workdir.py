@@ -166,9 +166,9 @@ def config_changes(config: Any, saved: dict | None) -> dict[str, list]:
     if config.agent.bf16 is None:  # the device only for a new run: a sweep's host may lack it
         config.agent.bf16 = (bool(used["bf16"]) if "bf16" in used
                              else native_bf16(resolve_device(config.device)))
-    if config.agent.warmup_actions is None:
-        config.agent.warmup_actions = used.get("warmup_actions",
-                                               agent_class(config.agent.name).PAPER_WARMUP_ACTIONS)
+    if config.agent.warmup_actions is None:  # the class (and torch) only for a new run
+        config.agent.warmup_actions = (used["warmup_actions"] if "warmup_actions" in used
+                                       else agent_class(config.agent.name).PAPER_WARMUP_ACTIONS)
     return config_differences(saved, config_to_dict(config)) if saved is not None else {}
 
 

@@ -2,11 +2,16 @@
 straightforward implementation computes, to float tolerance."""
 
 import copy
+import subprocess
+import sys
 
 import numpy as np
+import pytest
 import torch
 from torch import nn
 
+from conftest import HANG_GUARD_S, REPO
+from gac_dmc.adam import Adam
 from gac_dmc.agents import SAC
 from gac_dmc.networks import tanh_gaussian_sample
 
@@ -91,22 +96,52 @@ def test_actor_loss_and_gradients_match_separate_critics():
         torch.testing.assert_close(fast, ref, rtol=1e-5, atol=1e-6)
 
 
-def test_fused_adam_steps_like_plain_adam():
+@pytest.mark.parametrize("weight_decay", [0.0, 0.5])
+def test_adam_is_torch_optims_fused_adam_bit_for_bit_and_close_to_plain_adam(weight_decay):
     torch.manual_seed(0)
-    params = [torch.randn(5, 4, requires_grad=True), torch.randn(4, requires_grad=True)]
-    plain = [p.detach().clone().requires_grad_(True) for p in params]
-    agent = SAC(OBS, ACT, hidden_dims=HIDDEN)
-    fused_opt = agent.adam(params, 3e-4)
-    plain_opt = torch.optim.Adam(plain, lr=3e-4, foreach=False, fused=False)
-    assert fused_opt.defaults["fused"]
-    for _ in range(5):
+    params = [torch.randn(5, 4, requires_grad=True), torch.randn(4, requires_grad=True),
+              torch.randn(3, requires_grad=True)]
+    copies = [[p.detach().clone().requires_grad_(True) for p in params] for _ in range(2)]
+    ours = Adam(params, 3e-4, weight_decay)
+    kind = torch.optim.AdamW if weight_decay else torch.optim.Adam
+    fused = kind(copies[0], lr=3e-4, weight_decay=weight_decay, fused=True)
+    plain = kind(copies[1], lr=3e-4, weight_decay=weight_decay, foreach=False, fused=False)
+    for step in range(5):
         grads = [torch.randn_like(p) for p in params]
-        for p, q, gr in zip(params, plain, grads):
-            p.grad, q.grad = gr.clone(), gr.clone()
-        fused_opt.step()
-        plain_opt.step()
-    for p, q in zip(params, plain):
-        torch.testing.assert_close(p, q)
+        grads[2] = None if step < 2 else grads[2]  # a parameter without gradients is left alone
+        for group in (params, *copies):
+            for p, g in zip(group, grads):
+                p.grad = None if g is None else g.clone()
+        for opt in (ours, fused, plain):
+            opt.step()
+    for p, q, r in zip(params, *copies):
+        assert torch.equal(p, q)
+        torch.testing.assert_close(p, r)
+    for i, p in enumerate(copies[0]):
+        assert {k: torch.equal(v, fused.state[p][k]) for k, v in ours.state[i].items()} == {
+            "step": True, "exp_avg": True, "exp_avg_sq": True}
+    assert int(ours.state[2]["step"]) == 3
+
+
+@pytest.mark.slow
+def test_training_loads_no_compiler_stack():
+    """A torch.optim optimizer imports torch._dynamo when it is built: seconds at every start."""
+    code = ("import sys, numpy as np\n"
+            "from gac_dmc.agents import make_agent\n"
+            "from gac_dmc.config import base_config\n"
+            "config = base_config().agent\n"
+            "config.hidden_dims = (8, 8)\n"
+            "agent = make_agent(config, 3, 2, device='cpu', seed=0)\n"
+            "rng = np.random.default_rng(0)\n"
+            "b = {'obs': rng.normal(size=(4, 3)), 'action': rng.uniform(-1, 1, (4, 2)),\n"
+            "     'reward': rng.normal(size=4), 'discount': np.ones(4),\n"
+            "     'next_obs': rng.normal(size=(4, 3))}\n"
+            "agent.update({k: np.asarray(v, np.float32) for k, v in b.items()})\n"
+            "agent.state()\n"
+            "assert 'torch._dynamo' not in sys.modules\n")
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                          timeout=HANG_GUARD_S)
+    assert proc.returncode == 0, proc.stderr
 
 
 def test_bf16_autocast_is_off_by_default_and_close_to_fp32_when_on():

@@ -35,13 +35,12 @@ def leftovers(workdir):
 
 
 @pytest.mark.slow
-def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tmp_path):
+def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tiny_run, tmp_path):
     """Three kills at points drawn with a seeded RNG (WORKSPACE.md's kill points, saves every 200
     env steps): at an env step, inside a full save, inside a policy save. Each rerun cleans up
-    the torn save, and the run ends bit-identical to the uninterrupted one."""
+    the torn save, and the run ends bit-identical to the uninterrupted one (the shared tiny run:
+    how often a run saves changes nothing it computes)."""
     frequent = ("--config.checkpoint_interval=200", "--config.eval_interval=200")
-    reference = str(tmp_path / "reference")
-    run_train(reference, *frequent)
     workdir = str(tmp_path / "killed")
     rng = random.Random(0)
     phases = ("after_arrays", "before_commit")
@@ -55,7 +54,7 @@ def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tmp_path):
             assert leftovers(workdir), f"no torn save after the kill at {point}"
     run_train(workdir, *frequent)
     assert leftovers(workdir) == []
-    expected_tree, expected_rows = final_state(reference)
+    expected_tree, expected_rows = final_state(tiny_run)
     tree, rows = final_state(workdir)
     assert_same(expected_tree, tree)
     assert rows == expected_rows

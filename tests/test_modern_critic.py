@@ -73,7 +73,7 @@ def test_reset_restores_fresh_parameters_and_optimizer_states(cls):
         assert agent.actor.net.head.weight.abs().max() <= 1e-3
         assert float(agent.log_alpha.detach()) == float(trained["log_alpha"])  # the temperature stays
     agent.update(batch(rng))  # and learning goes on from the fresh state
-    assert int(agent.critic_opt.state[next(iter(agent.critic.parameters()))]["step"]) == 1
+    assert int(agent.critic_opt.state[0]["step"]) == 1
 
 
 @pytest.mark.parametrize("cls", [SAC, GAC])  # TD3's first update leaves its actor alone
@@ -90,8 +90,7 @@ def test_weight_decay_is_decoupled_and_spares_the_temperature(cls):
             expected = getattr(plain, name).state_dict()[key] - lr * decay * initial
             torch.testing.assert_close(value, expected, rtol=0, atol=1e-7)
     assert float(decayed.log_alpha.detach()) == float(plain.log_alpha.detach())
-    assert decayed.alpha_opt.param_groups[0]["weight_decay"] == 0.0
-    assert decayed.critic_opt.param_groups[0]["weight_decay"] == decay
+    assert decayed.alpha_opt.weight_decay == 0.0 and decayed.critic_opt.weight_decay == decay
 
 
 def test_n_step_fold_sums_discounted_rewards_up_to_the_episode_end():

@@ -105,9 +105,9 @@ def _job_processes(root):
     return pids
 
 
-def _sweep_until(root, runs, step):
+def _sweep_until(root, runs, step, *flags):
     """A sweep of `runs`, returned once each has a checkpoint at `step` or later."""
-    proc = subprocess.Popen(sweep_command(root), cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(sweep_command(root, *flags), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + HANG_GUARD_S
     while not all(max(finalized_steps(r.checkpoints), default=-1) >= step for r in runs):
@@ -119,39 +119,40 @@ def _sweep_until(root, runs, step):
 
 def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_nothing(tmp_path):
     root = tmp_path / "sweep"
-    runs = [RunPaths(str(root / "walker-walk" / agent / "seed0")) for agent in ("gac", "sac")]
-    # SIGTERM to the sweep alone: it stops its jobs, whose trainers save, and then itself.
-    proc = _sweep_until(root, runs, 400)
+    one = "--agents=gac"  # one job shows it; each job is a trainer and an evaluator to start
+    runs = [RunPaths(str(root / "walker-walk" / "gac" / "seed0"))]
+    # SIGTERM to the sweep alone: it stops its job, whose trainer saves, and then itself.
+    proc = _sweep_until(root, runs, 400, one)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=HANG_GUARD_S)
     assert proc.returncode == 128 + signal.SIGTERM and "Traceback" not in err, err
     assert err.strip().splitlines()[-1] == ("sweep: stopped by SIGTERM; rerun the same command "
                                             "to resume")
     assert not _job_processes(root) and not any(os.path.exists(r.done) for r in runs)
-    # Then SIGKILL to the sweep, its jobs, trainers and evaluators at once.
-    proc = _sweep_until(root, runs, 800)
+    # Then SIGKILL to the sweep, its job, trainer and evaluator at once.
+    proc = _sweep_until(root, runs, 800, one)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     assert not any(os.path.exists(r.done) for r in runs)
 
-    done = subprocess.run(sweep_command(root), cwd=REPO, capture_output=True, text=True,
+    done = subprocess.run(sweep_command(root, one), cwd=REPO, capture_output=True, text=True,
                           timeout=HANG_GUARD_S)
     assert done.returncode == 0, done.stderr
-    assert "2 runs: 0 finished, 2 to run" in done.stdout
+    assert "1 runs: 0 finished, 1 to run" in done.stdout
     for r in runs:
         assert os.path.exists(r.done)
         assert [row["step"] for row in read_rows(r.eval_scores)] == [0, 400, 800, 1200]
         assert [row["step"] for row in read_rows(r.train_metrics)] == [1000]
 
-    again = subprocess.run(sweep_command(root), cwd=REPO, capture_output=True, text=True,
+    again = subprocess.run(sweep_command(root, one), cwd=REPO, capture_output=True, text=True,
                            timeout=HANG_GUARD_S)
-    assert again.returncode == 0 and "2 runs: 2 finished, 0 to run" in again.stdout
+    assert again.returncode == 0 and "1 runs: 1 finished, 0 to run" in again.stdout
     # A changed override into the same root is another grid: refused, not counted as finished.
-    other = subprocess.run(sweep_command(root, "--config.agent.tau=0.01", "--dry_run"), cwd=REPO,
-                           capture_output=True, text=True, timeout=HANG_GUARD_S)
+    other = subprocess.run(sweep_command(root, one, "--config.agent.tau=0.01", "--dry_run"),
+                           cwd=REPO, capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert other.returncode == 1 and other.stderr.strip().splitlines() == [
-        f"sweep: error: 2 run folders, first {runs[0].root} (agent.tau: 0.005 -> 0.01), hold runs "
-        "of another config; sweep with the settings they ran with, into another --root, or with "
+        f"sweep: error: {runs[0].root} (agent.tau: 0.005 -> 0.01) holds a run of another config; "
+        "sweep with the settings they ran with, into another --root, or with "
         "--allow_config_change to resume them with this config"]
 
     status = subprocess.run([sys.executable, "launch/status.py", f"--root={root}"], cwd=REPO,

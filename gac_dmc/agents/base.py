@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from gac_dmc import torch_state
+from gac_dmc.adam import Adam
 from gac_dmc.networks import Critic
 from gac_dmc.running_norm import RunningNorm
 
@@ -117,22 +118,15 @@ class ActorCritic:
         for opt in (self.actor_opt, self.critic_opt):
             opt.state.clear()
 
-    # Optimizers are built on first use: an agent that only acts (the evaluator) never loads
-    # torch.optim, which imports torch's compiler stack (about a second at every start).
+    # Adam, or AdamW (decoupled decay, as SimBa trains) where weight_decay > 0; built on first
+    # use, as an agent that only acts (the evaluator) has no moments to hold.
     @functools.cached_property
-    def actor_opt(self) -> torch.optim.Optimizer:
-        return self.adam(self.actor.parameters(), self.actor_lr, self.weight_decay)
+    def actor_opt(self) -> Adam:
+        return Adam(self.actor.parameters(), self.actor_lr, self.weight_decay)
 
     @functools.cached_property
-    def critic_opt(self) -> torch.optim.Optimizer:
-        return self.adam(self.critic.parameters(), self.critic_lr, self.weight_decay)
-
-    def adam(self, params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
-        """Adam, or AdamW (decoupled decay, as SimBa trains) where weight_decay > 0."""
-        fused = {"fused": True} if self.device.type in ("cpu", "cuda") else {}
-        if weight_decay:
-            return torch.optim.AdamW(params, lr=lr, weight_decay=weight_decay, **fused)
-        return torch.optim.Adam(params, lr=lr, **fused)
+    def critic_opt(self) -> Adam:
+        return Adam(self.critic.parameters(), self.critic_lr, self.weight_decay)
 
     def autocast(self) -> torch.autocast:
         """The context of a loss's forward pass: bf16 matmuls when config.agent.bf16 is on."""

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from gac_dmc import torch_state
+from gac_dmc.adam import Adam
 from gac_dmc.agents.base import ACT_MODES, ActorCritic, critic_regression
 from gac_dmc.networks import Actor, Critic, tanh_gaussian_sample
 
@@ -47,8 +48,8 @@ class SAC(ActorCritic):
         self.alpha_lr = alpha_lr
 
     @functools.cached_property
-    def alpha_opt(self) -> torch.optim.Optimizer:
-        return self.adam([self.log_alpha], self.alpha_lr)
+    def alpha_opt(self) -> Adam:
+        return Adam([self.log_alpha], self.alpha_lr)
 
     # ---- acting ----------------------------------------------------------------------------
     @torch.inference_mode()
@@ -85,11 +86,11 @@ class SAC(ActorCritic):
             with self.autocast():
                 actor_loss, actor_info = self.actor_loss(b["obs"], action_pi, log_pi,
                                                          self.log_alpha.detach().exp())
-            self.actor_opt.zero_grad(set_to_none=True)
+            self.actor_opt.zero_grad()
             actor_loss.backward(inputs=list(self.actor.parameters()))
             self.actor_opt.step()
         alpha_loss = self.alpha_loss(log_pi)
-        self.alpha_opt.zero_grad(set_to_none=True)
+        self.alpha_opt.zero_grad()
         alpha_loss.backward()
         self.alpha_opt.step()
         alpha = self.log_alpha.detach().exp()
@@ -98,10 +99,10 @@ class SAC(ActorCritic):
             critic_loss, critic_info = self.critic_loss(b, alpha)
             if not actor_first:
                 actor_loss, actor_info = self.actor_loss(b["obs"], action_pi, log_pi, alpha)
-        self.critic_opt.zero_grad(set_to_none=True)
+        self.critic_opt.zero_grad()
         critic_loss.backward(inputs=list(self.critic.parameters()))
         if not actor_first:  # both gradients from the same parameters, then both steps
-            self.actor_opt.zero_grad(set_to_none=True)
+            self.actor_opt.zero_grad()
             actor_loss.backward(inputs=list(self.actor.parameters()))
         self.critic_opt.step()
         if not actor_first:

@@ -64,13 +64,13 @@ class TD3(ActorCritic):
         self.num_updates += 1
         with self.autocast():
             critic_loss, info = self.critic_loss(b)
-        self.critic_opt.zero_grad(set_to_none=True)
+        self.critic_opt.zero_grad()
         critic_loss.backward()
         self.critic_opt.step()
         if self.num_updates % self.policy_delay == 0:
             with self.autocast():
                 actor_loss, actor_info = self.actor_loss(b["obs"])
-            self.actor_opt.zero_grad(set_to_none=True)
+            self.actor_opt.zero_grad()
             actor_loss.backward(inputs=list(self.actor.parameters()))
             self.actor_opt.step()
             self.soft_update(self.critic_target, self.critic)
