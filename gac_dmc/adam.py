@@ -48,9 +48,10 @@ class Adam:
     def load_state(self, state: dict[int, dict[str, torch.Tensor]]) -> None:
         """Per-parameter slots as `state` holds them, moved to each parameter's device and dtype."""
         for i, slots in state.items():
-            if not 0 <= i < len(self.params) or any(
-                    tuple(slots[k].shape) != tuple(self.params[i].shape)
-                    for k in ("exp_avg", "exp_avg_sq")):
+            if not 0 <= i < len(self.params) or set(slots) != {"step", "exp_avg", "exp_avg_sq"} \
+                    or tuple(slots["step"].shape) != () or any(
+                        tuple(slots[k].shape) != tuple(self.params[i].shape)
+                        for k in ("exp_avg", "exp_avg_sq")):
                 raise ValueError(f"optimizer state for parameter {i} fits no parameter of this "
                                  "agent: the checkpoint comes from another config")
         self.state = {

@@ -97,7 +97,7 @@ def run_app(main: Callable[[list[str]], None], prog: str,
 
 def parse_seeds(text: str) -> list[int]:
     """'0-2,7' -> [0, 1, 2, 7]."""
-    from gac_dmc.config import ConfigError  # here: the config module loads torch
+    from gac_dmc.config import ConfigError  # here: every program imports cli before its flags
 
     seeds: list[int] = []
     try:

@@ -21,12 +21,13 @@ def resolve_device(name: str) -> str:
 
 
 def native_bf16(device: str) -> bool:
-    """Whether `device` has bf16 matmuls in hardware: a CUDA GPU that torch says supports bf16,
-    or a CPU with AMX or AVX512-BF16 as torch detects them; emulated bf16 is slower than fp32."""
+    """Whether `device` has bf16 matmuls in hardware: a CUDA GPU that torch says supports bf16
+    without emulation (Ampere and later), or a CPU with AMX or AVX512-BF16 as torch detects them; emulated bf16 is slower than fp32."""
     import torch
 
     if device == "cuda":
-        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+        return (torch.cuda.is_available()
+                and torch.cuda.is_bf16_supported(including_emulation=False))
     probes = ("_is_amx_tile_supported", "_is_avx512_bf16_supported")  # torch.cpu, torch >= 2.3
     return any(getattr(torch.cpu, probe, lambda: False)() for probe in probes)
 

@@ -201,9 +201,11 @@ class Evaluator:
             row = score_checkpoint(path, step, video_path)
         except (IncompatibleCheckpoint, VideoWriteError):
             raise  # every checkpoint of the run would fail alike, or another could not be written
-        except (CheckpointError, ValueError, OSError) as e:
-            if isinstance(e, OSError) and not _within(e.filename, path):
-                raise  # the machine's (a library, a dm_control asset): the rerun scores this one
+        except OSError as e:  # restore_path turns the checkpoint's own into CheckpointError
+            where = f"{e.filename}: " if e.filename else ""
+            raise EvalError(f"cannot score {path}: {where}{e.strerror or e}; the checkpoint is "
+                            f"not at fault: mend the machine, {_RERUN}") from None
+        except (CheckpointError, ValueError) as e:
             print(f"gac_dmc.evaluate: checkpoint {path} failed: {e}", file=sys.stderr, flush=True)
             row = {"step": step, "status": "failed", "error": str(e), "evaluated_at": time.time()}
         self.writer.write(row)
@@ -231,11 +233,6 @@ class Evaluator:
 
 _RERUN = "then rerun: what is in scores.jsonl stays, the rest is scored then"
 
-
-def _within(filename: object, folder: str) -> bool:
-    """Whether an OSError's filename lies in `folder`: a fault of that checkpoint, not the machine."""
-    return isinstance(filename, str) and os.path.abspath(filename).startswith(
-        os.path.join(os.path.abspath(folder), ""))
 
 
 def check_flags() -> None:
@@ -269,7 +266,7 @@ def main(argv: list[str]) -> None:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
     import torch
 
-    from gac_dmc.config import ConfigError  # after --check_flags: the config module loads torch
+    from gac_dmc.config import ConfigError
 
     torch.set_num_threads(1)  # acting with one small MLP gains nothing from more; the trainer does
     try:

@@ -388,12 +388,12 @@ def main(argv: list[str]) -> None:
                                        flags.FLAGS.allow_config_change)
     except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
-    warning = slow_bf16_warning(config.agent.bf16, device)
-    if warning:
-        print(f"gac_dmc.train: warning: {warning}", file=sys.stderr, flush=True)
     if os.path.exists(paths.done):
         print(f"{paths.root} already finished ({paths.done}); nothing to do")
         return
+    warning = slow_bf16_warning(config.agent.bf16, device)
+    if warning:
+        print(f"gac_dmc.train: warning: {warning}", file=sys.stderr, flush=True)
     from gac_dmc.checkpointing import CheckpointWriteError, IncompatibleCheckpoint
     from gac_dmc.metrics import RowsError
 

@@ -267,12 +267,14 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
     assert config_changes(on_gpu, saved) == {} and on_gpu.agent.bf16 is False
 
 
-def test_bf16_where_it_would_be_emulated_is_warned_about():
-    from gac_dmc.device import native_bf16, slow_bf16_warning
+def test_bf16_where_it_would_be_emulated_is_warned_about(monkeypatch):
+    from gac_dmc import device
 
-    assert slow_bf16_warning(False, "cpu") is None
-    warning = slow_bf16_warning(True, "cpu")
-    assert (warning is None) == native_bf16("cpu")  # an AVX2-only CPU emulates it
-    if warning:
-        assert warning.startswith("agent.bf16 is on, but this cpu has no bf16 in hardware") \
-            and "--config.agent.bf16=false" in warning
+    for native in (True, False):
+        monkeypatch.setattr(device, "native_bf16", lambda name, native=native: native)
+        assert device.slow_bf16_warning(False, "cuda") is None
+        assert (device.slow_bf16_warning(True, "cuda") is None) == native
+    assert device.slow_bf16_warning(True, "cuda") == (
+        "agent.bf16 is on, but this cuda has no bf16 in hardware, and emulated bf16 updates run "
+        "many times slower than fp32; train with --config.agent.bf16=false (a run that used bf16 "
+        "also needs --allow_config_change)")

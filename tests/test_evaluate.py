@@ -93,9 +93,9 @@ def test_a_corrupt_checkpoint_is_reported_and_skipped_and_a_fault_of_the_machine
     proc = subprocess.run([sys.executable, "-c", _MACHINE_FAULT, run_copy], cwd=REPO,
                           capture_output=True, text=True, timeout=HANG_GUARD_S)
     assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
-        "gac_dmc.evaluate: error: /venv/suite/walker.xml: Too many levels of symbolic links; free "
-        "space or fix permissions, then rerun: what is in scores.jsonl stays, the rest is scored "
-        "then"], proc.stderr
+        f"gac_dmc.evaluate: error: cannot score {paths.policy}/0: /venv/suite/walker.xml: Too many "
+        "levels of symbolic links; the checkpoint is not at fault: mend the machine, then rerun: "
+        "what is in scores.jsonl stays, the rest is scored then"], proc.stderr
     assert read_rows(paths.eval_scores) == []
     broken = os.path.join(paths.policy, "400")
     with open(os.path.join(broken, "meta", "metadata"), "w") as f:

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from conftest import HANG_GUARD_S, REPO
+from gac_dmc import torch_state
 from gac_dmc.adam import Adam
 from gac_dmc.agents import SAC
 from gac_dmc.networks import tanh_gaussian_sample
@@ -121,6 +122,37 @@ def test_adam_is_torch_optims_fused_adam_bit_for_bit_and_close_to_plain_adam(wei
         assert {k: torch.equal(v, fused.state[p][k]) for k, v in ours.state[i].items()} == {
             "step": True, "exp_avg": True, "exp_avg_sq": True}
     assert int(ours.state[2]["step"]) == 3
+
+
+def test_a_state_saved_through_torch_optim_restores_and_steps_on_identically():
+    torch.manual_seed(1)
+    params = [torch.randn(5, 4, requires_grad=True), torch.randn(4, requires_grad=True)]
+    theirs = [p.detach().clone().requires_grad_(True) for p in params]
+    reference = torch.optim.AdamW(theirs, lr=3e-4, weight_decay=0.1, fused=True)
+    grads = [[torch.randn_like(p) for p in params] for _ in range(4)]
+
+    def step(opt, group, gradients):
+        for p, g in zip(group, gradients):
+            p.grad = g.clone()
+        opt.step()
+
+    for g in grads[:2]:
+        step(reference, theirs, g)
+    # as checkpoints written through torch.optim hold it
+    saved = {str(i): {k: v.numpy().copy() for k, v in slots.items()}
+             for i, slots in reference.state_dict()["state"].items()}
+    with torch.no_grad():
+        for p, q in zip(params, theirs):
+            p.copy_(q)
+    ours = Adam(params, 3e-4, weight_decay=0.1)
+    torch_state.optimizer_from_numpy(ours, saved)
+    for g in grads[2:]:
+        step(reference, theirs, g)
+        step(ours, params, g)
+    assert all(torch.equal(p, q) for p, q in zip(params, theirs))
+    del saved["1"]["step"]
+    with pytest.raises(ValueError, match="fits no parameter"):
+        torch_state.optimizer_from_numpy(Adam(params, 3e-4), saved)
 
 
 @pytest.mark.slow

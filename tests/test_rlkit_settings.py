@@ -35,7 +35,7 @@ def _digest(tree: dict) -> str:
 def test_default_initial_states_are_unchanged():
     """The tiny agents' initial states as gac_dmc built them before these switches existed
     (torch 2.13's CPU generator): a change here changes every default run."""
-    assert {name: _digest(tiny(cls).state()) for name, cls in ((n, agent_class(n)) for n in AGENTS)} == {
+    assert {name: _digest(tiny(agent_class(name)).state()) for name in AGENTS} == {
         "gac": "a794ccf4d80bf2c5", "sac": "a794ccf4d80bf2c5", "oac": "a794ccf4d80bf2c5",
         "td3": "6214cb4f230e958e", "rrs": "d895ac633b7370ce"}
     a = base_config()

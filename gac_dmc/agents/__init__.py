@@ -34,8 +34,9 @@ FIELDS = {
 TRAINER_FIELDS = ("name", "n_step")  # n_step: the replay's n-step windows, for every agent
 CHOICES = {  # the values of the agents' string fields
     "q_choice": ("max", "random", "min", "mean"),  # which critic scores pi_E's candidates
-    # When pi_E starts: with the update phase (the paper's), or once the critics have been trained
-    # on a non-zero reward (until then GAC explores as SAC does, and beta_t's epochs count from then).
+    # When pi_E starts: with the update phase (the paper's), or once the critics have been
+    # trained on a non-zero reward (until then GAC explores as SAC does, and beta_t's epochs
+    # count from then).
     "pi_e_from": ("warmup", "reward"),
     "warmup_actions": ("policy", "uniform"),  # None in a config: the agent's paper's
     "init": ("default", "orthogonal", "rlkit"),
