@@ -22,7 +22,8 @@ def resolve_device(name: str) -> str:
 
 def native_bf16(device: str) -> bool:
     """Whether `device` has bf16 matmuls in hardware: a CUDA GPU that torch says supports bf16
-    without emulation (Ampere and later), or a CPU with AMX or AVX512-BF16 as torch detects them; emulated bf16 is slower than fp32."""
+    without emulation (Ampere and later), or a CPU with AMX or AVX512-BF16 as torch detects
+    them; emulated bf16 is slower than fp32."""
     import torch
 
     if device == "cuda":
