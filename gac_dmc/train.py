@@ -265,8 +265,14 @@ class Trainer:
             loop.update(obs=self.env.reset().observation, needs_reset=False, episode_return=0.0,
                         episode_length=0)
         warmup = loop["env_steps"] < c.warmup_steps
-        action, info = self.agent.act(loop["obs"], "warmup" if warmup else "explore",
-                                      loop["env_steps"] - c.warmup_steps)
+        try:
+            action, info = self.agent.act(loop["obs"], "warmup" if warmup else "explore",
+                                          loop["env_steps"] - c.warmup_steps)
+        except FloatingPointError as e:
+            raise self._diverged(str(e), loop["env_steps"]) from None
+        if not np.isfinite(action).all():  # the last update made the actor's output non-finite
+            raise self._diverged(f"the action became {action[~np.isfinite(action)][0]}",
+                                 loop["env_steps"])
         time_step = self.env.step(action)
         self.replay.add(loop["obs"], action, time_step.reward, time_step.discount,
                         time_step.observation, time_step.last())
@@ -302,9 +308,13 @@ class Trainer:
             info = self.agent.update(self.replay.sample(c.batch_size, c.agent.n_step))
             for key, value in info.items():
                 if not math.isfinite(value):
-                    raise Diverged(f"{key} became {value} at env step {env_steps}; no checkpoint "
-                                   "written after the last finite one")
+                    raise self._diverged(f"{key} became {value}", env_steps)
             self._accumulate(info)
+
+    @staticmethod
+    def _diverged(what: str, env_steps: int) -> Diverged:
+        return Diverged(f"{what} at env step {env_steps}; no checkpoint written after the last "
+                        "finite one")
 
     def _block_ends(self, env_steps: int) -> bool:
         """Whether a block of update_schedule="blocks" ends at `env_steps`: every

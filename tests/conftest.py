@@ -14,8 +14,10 @@ import pytest
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
-# Real code paths at tiny sizes: walker-walk, 32-unit networks, a few hundred agent steps.
+# Real code paths at tiny sizes: walker-walk, 32-unit networks, a few hundred agent steps with one
+# update each (the default's two per agent step at action repeat 2 are covered by test_modern_critic).
 TINY = ("--config.agent.hidden_dims=32,32", "--config.batch_size=32",
+        "--config.updates_per_env_step=0.5",
         "--config.warmup_steps=400", "--config.num_env_steps=1200",
         "--config.eval_interval=400", "--config.checkpoint_interval=400",
         "--config.num_threads=1")

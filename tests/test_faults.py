@@ -34,6 +34,15 @@ def leftovers(workdir):
     return glob.glob(os.path.join(workdir, "*", "*tmp*"))
 
 
+def arrays(tree):
+    """Every float array of a saved tree."""
+    if isinstance(tree, dict):
+        for value in tree.values():
+            yield from arrays(value)
+    elif isinstance(tree, np.ndarray) and tree.dtype.kind == "f":
+        yield tree
+
+
 @pytest.mark.slow
 def test_kill_9_at_random_moments_and_during_saves_loses_nothing(tiny_run, tmp_path):
     """Three kills at points drawn with a seeded RNG (WORKSPACE.md's kill points, saves every 200
@@ -201,19 +210,23 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
 
 
 @pytest.mark.slow
-def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path):
+@pytest.mark.parametrize("agent, what", [
+    ("gac", "pi_E's candidate score became nan"),  # its multinomial must not see the NaN
+    ("sac", "the action became nan"),  # the actor broke in the last update before acting
+    ("td3", "critic_loss became nan")])  # the next update's loss
+def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path, agent, what):
     workdir = str(tmp_path / "run")
-    proc = run_train(workdir, "--config.agent.critic_lr=1e12", "--config.agent.actor_lr=1e12",
-                     check=False)
+    proc = run_train(workdir, f"--config.agent.name={agent}", "--config.agent.critic_lr=1e12",
+                     "--config.agent.actor_lr=1e12", check=False)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "became nan at env step" in lines[0], lines
+    assert len(lines) == 1 and f"{what} at env step 40" in lines[0], lines
     paths = RunPaths(workdir)
     assert json.load(open(paths.failed))["error"] == lines[0]
-    assert finalized_steps(paths.checkpoints) == []
-    for step in finalized_steps(paths.policy):
-        tree, _ = restore_path(os.path.join(paths.policy, str(step)))
-        assert all(np.isfinite(a).all() for net in tree.values() for a in net.values())
+    for folder in (paths.checkpoints, paths.policy):  # those written are of finite networks
+        for step in finalized_steps(folder):
+            tree, _ = restore_path(os.path.join(folder, str(step)))
+            assert all(np.isfinite(a).all() for a in arrays(tree))
 
 
 @pytest.mark.slow

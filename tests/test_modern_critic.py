@@ -211,7 +211,7 @@ MODERN = ("--config.agent.critic_blocks=1", "--config.agent.critic_width=32",
           "--config.agent.n_step=3", "--config.agent.normalize_obs=true",
           "--config.agent.target_pessimism=0.5", "--config.reset_interval=800",
           "--config.agent.weight_decay=0.01",
-          "--config.num_env_steps=1200", "--config.updates_per_env_step=2",
+          "--config.num_env_steps=1200", "--config.updates_per_env_step=1",
           # and the SimBa repository's SAC settings (tests/test_simba_settings.py)
           "--config.agent.warmup_actions=uniform", "--config.agent.init=orthogonal",
           "--config.agent.log_std_squash=tanh", "--config.agent.log_std_min=-10",

@@ -51,7 +51,10 @@ def greedy_exploration(obs: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
     """
     candidates = pi_e_candidates(mu, sigma, num_samples, sample_range, generator)
     q_max = choose_q(critic(obs.expand(num_samples, -1), candidates), q_choice, generator)
-    log_weights = torch.log_softmax(beta_t * q_max, dim=0)
+    scores = beta_t * q_max
+    if not torch.isfinite(scores).all():  # torch.multinomial would fail with a bare RuntimeError
+        raise FloatingPointError(f"pi_E's candidate score became {scores[~scores.isfinite()][0]}")
+    log_weights = torch.log_softmax(scores, dim=0)
     index = torch.multinomial(log_weights.exp(), 1, generator=generator)
     info = {
         "pi_e_entropy": float(-(log_weights.exp() * log_weights).sum()),
