@@ -102,12 +102,18 @@ class Trainer:
 
     # ---- checkpoints -------------------------------------------------------------------------
     def _finite(self, agent_tree: dict[str, Any]) -> dict[str, Any]:
-        """The agent's saved tree, after checking that its networks hold no NaN or inf."""
+        """The agent's saved tree, after checking that its networks hold no NaN or inf and that
+        the policy's action where it acts next is finite (a resumed run would start there)."""
+        env_steps = self.loop["env_steps"]
         for name in ("actor", "critic"):
             for key, array in agent_tree[name].items():
                 if not np.isfinite(array).all():
-                    raise Diverged(f"non-finite {name} parameter {key} at env step "
-                                   f"{self.loop['env_steps']}; no checkpoint written")
+                    raise self._diverged(f"non-finite {name} parameter {key}", env_steps)
+        if self.loop["obs"] is not None:  # evaluation mode draws no randomness and changes nothing
+            action, _ = self.agent.act(self.loop["obs"], "eval")
+            if not np.isfinite(action).all():
+                bad = action[~np.isfinite(action)][0]
+                raise self._diverged(f"the policy's action became {bad}", env_steps)
         return agent_tree
 
     def save_full(self) -> None:
@@ -208,7 +214,7 @@ class Trainer:
             sums[key] = sums.get(key, 0.0) + value
             counts[key] = counts.get(key, 0) + 1
 
-    def _time_update_step(self, repeats: int = 10) -> float:
+    def _time_update_step(self, repeats: int = 10) -> float | None:
         """Seconds an update-phase env step adds to a warm-up one (exploration acting and the
         updates), timed on a copy of the agent with batches of its own: training is unchanged."""
         c, agent = self.config, copy.deepcopy(self.agent)
@@ -216,11 +222,16 @@ class Trainer:
         seconds = []
         for _ in range(repeats + 1):  # the first one pays for allocations
             start = time.perf_counter()
-            agent.act(self.loop["obs"], "explore", 0)
-            for _ in range(self.updates_per_agent_step):
-                agent.update(self.replay.sample(c.batch_size, c.agent.n_step, rng=rng))
+            try:
+                agent.act(self.loop["obs"], "explore", 0)
+                for _ in range(self.updates_per_agent_step):
+                    agent.update(self.replay.sample(c.batch_size, c.agent.n_step, rng=rng))
+            except FloatingPointError:  # the copy diverged: the run says so if it does too
+                break
             seconds.append(time.perf_counter() - start)
-        return sum(seconds[1:]) / repeats / c.action_repeat
+        if len(seconds) < 2:
+            return None  # timed again at the next episode's end
+        return sum(seconds[1:]) / (len(seconds) - 1) / c.action_repeat
 
     def _end_episode(self) -> None:
         c, loop = self.config, self.loop

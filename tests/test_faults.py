@@ -210,17 +210,20 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("agent, what", [
-    ("gac", "pi_E's candidate score became nan"),  # its multinomial must not see the NaN
-    ("sac", "the action became nan"),  # the actor broke in the last update before acting
-    ("td3", "critic_loss became nan")])  # the next update's loss
-def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path, agent, what):
+@pytest.mark.parametrize("agent, steps, what", [
+    # the first update broke the actor, and the checkpoint at 400 would have kept it
+    ("sac", (), "the policy's action became nan at env step 400"),
+    # a warm-up long enough for an episode: the ETA's timing on a copy diverges first, silently
+    ("gac", ("--config.warmup_steps=1100",), "pi_E's candidate score became inf at env step 1100"),
+    ("td3", (), "critic_loss became nan at env step 402")])  # the next update's loss
+def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path, agent, steps,
+                                                                          what):
     workdir = str(tmp_path / "run")
     proc = run_train(workdir, f"--config.agent.name={agent}", "--config.agent.critic_lr=1e12",
-                     "--config.agent.actor_lr=1e12", check=False)
+                     "--config.agent.actor_lr=1e12", *steps, check=False)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"{what} at env step 40" in lines[0], lines
+    assert len(lines) == 1 and f"{what};" in lines[0], lines
     paths = RunPaths(workdir)
     assert json.load(open(paths.failed))["error"] == lines[0]
     for folder in (paths.checkpoints, paths.policy):  # those written are of finite networks

@@ -36,7 +36,8 @@ def test_episode_length_counts_the_control_steps_that_ran(tmp_path):
     """At action repeat 3 a 1000-step episode is 333 agent steps of 3 and one of 1: the length in
     control steps is 1000 (the step counter, in agent steps x repeat, is 1002)."""
     workdir = str(tmp_path / "run")
-    run_train(workdir, "--config.action_repeat=3", "--config.warmup_steps=300",
+    run_train(workdir, "--config.action_repeat=3", "--config.updates_per_env_step=1",
+              "--config.warmup_steps=300",
               "--config.num_env_steps=1200", "--config.eval_interval=600",
               "--config.checkpoint_interval=600")
     rows = read_rows(RunPaths(workdir).train_metrics)
