@@ -6,7 +6,9 @@ return that followed in that episode (past the episode's end, the critics' value
 under the deterministic policy, times its discount; the column of the critics' mean bootstraps
 with their mean, that of their min with their min). Both are shown by position in the episode,
 with the share of the episodes' reward earned there: whether Q is right, too high or too low where
-the reward is, and where in an episode the reward comes at all. Rewards only: a soft critic's
+the reward is, and where in an episode the reward comes at all. Where the critics learn different
+things (RRS's heads, one per reward shift) each group's Q mean - G is shown too, each bootstrapped
+with its own mean. Rewards only: a soft critic's
 entropy bonus (alpha times the policy's entropy per step) is in Q and not in the return.
 Writes `<workdir>/plots/critic_bias_<step>.json` and prints the table.
 """
@@ -43,10 +45,13 @@ def discounted_returns(reward: np.ndarray, gamma: float, tail: float) -> np.ndar
 
 
 def by_position(q: np.ndarray, returns: np.ndarray, returns_min: np.ndarray, reward: np.ndarray,
-                position: np.ndarray) -> list[dict[str, Any]]:
+                position: np.ndarray,
+                groups: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
+                ) -> list[dict[str, Any]]:
     """One row per ROW_STARTS range of positions: means of Q (over critics, and their min), of the
     returns (tail bootstrapped with the mean, and with the min), their differences, and the share
-    of all reward earned there."""
+    of all reward earned there; with `groups` (name: its critics' rows of q, and the returns
+    bootstrapped with their mean) each group's Q mean - G as well."""
     rows, total = [], float(reward.sum())
     bounds = (*ROW_STARTS, np.inf)
     for lo, hi in zip(bounds[:-1], bounds[1:]):
@@ -65,6 +70,10 @@ def by_position(q: np.ndarray, returns: np.ndarray, returns_min: np.ndarray, rew
             "bias_mean": float((mean_q - g).mean()),
             "bias_min": float((min_q - g_min).mean()),
         })
+        if groups:
+            rows[-1]["bias_by_group"] = {
+                name: float((q[critics][:, at].mean(0) - g_group[at]).mean())
+                for name, (critics, g_group) in groups.items()}
     return rows
 
 
@@ -99,6 +108,9 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
     def task_q(obs: torch.Tensor, action: torch.Tensor) -> np.ndarray:
         return agent.task_q(agent.critic(obs, action)).double().numpy()
 
+    names = agent.critic_groups()
+    group_critics = {name: np.flatnonzero(np.array(names) == name) for name in dict.fromkeys(names)}
+    group_returns: dict[str, list[np.ndarray]] = {name: [] for name in group_critics}
     qs, returns, returns_min, rewards, positions, episode_returns = [], [], [], [], [], []
     gamma = config.agent.gamma
     with torch.no_grad():
@@ -112,16 +124,21 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
             reward = data["reward"][slots].astype(np.float64)
             returns.append(discounted_returns(reward, gamma, float(tail.mean())))
             returns_min.append(discounted_returns(reward, gamma, float(tail.min())))
+            for name, critics in group_critics.items():
+                group_returns[name].append(
+                    discounted_returns(reward, gamma, float(tail[critics].mean())))
             rewards.append(reward)
             positions.append(np.arange(len(slots)))
             episode_returns.append(float(reward.sum()))
+    groups = ({name: (critics, np.concatenate(group_returns[name]))
+               for name, critics in group_critics.items()} if len(group_critics) > 1 else None)
     report = {
         "task": config.task, "agent": config.agent.name, "step": step,
         "episodes": len(chosen), "gamma": gamma,
         "episode_return_mean": float(np.mean(episode_returns)),
         "rows": by_position(np.concatenate(qs, 1), np.concatenate(returns),
                             np.concatenate(returns_min), np.concatenate(rewards),
-                            np.concatenate(positions)),
+                            np.concatenate(positions), groups),
     }
     if "log_alpha" in tree["agent"]:
         report["alpha"] = float(np.exp(np.asarray(tree["agent"]["log_alpha"])))
@@ -143,6 +160,13 @@ def format_report(report: dict[str, Any]) -> str:
         lines.append(f"{r['steps']:>12} {100 * r['reward_share']:>9.1f} {r['return']:>10.4g} "
                      f"{r['q_mean']:>10.4g} {r['q_min']:>10.4g} {r['bias_mean']:>11.4g} "
                      f"{r['bias_min']:>10.4g}")
+    groups = list(report["rows"][0].get("bias_by_group", {}))
+    if groups:
+        lines.append("Q mean - G of each critic group:")
+        lines.append(f"{'agent steps':>12} " + " ".join(f"{name:>12}" for name in groups))
+        for r in report["rows"]:
+            lines.append(f"{r['steps']:>12} " + " ".join(
+                f"{r['bias_by_group'][name]:>12.4g}" for name in groups))
     return "\n".join(lines)
 
 

@@ -30,6 +30,23 @@ def test_rows_split_by_position_and_share_the_reward():
     assert rows[0]["bias_mean"] == 2.5 and rows[0]["bias_min"] == 1.5 + 1.0
 
 
+def test_each_critic_group_is_set_beside_the_returns_of_its_own_bootstrap():
+    from gac_dmc.critic_bias import format_report
+
+    position, reward = np.array([0, 1]), np.array([1.0, 1.0])
+    q = np.array([[1.0, 2.0], [3.0, 4.0], [10.0, 20.0]])  # critics 0 and 1 form one group
+    groups = {"a": (np.array([0, 1]), np.array([1.0, 1.0])), "b": (np.array([2]), np.zeros(2))}
+    rows = by_position(q, np.zeros(2), np.zeros(2), reward, position, groups)
+    assert [r["bias_by_group"] for r in rows] == [{"a": 1.0, "b": 10.0}, {"a": 2.0, "b": 20.0}]
+    assert "bias_by_group" not in by_position(q, np.zeros(2), np.zeros(2), reward, position)[0]
+    report = {"task": "t", "agent": "rrs", "step": 1, "episodes": 1, "gamma": 0.9,
+              "episode_return_mean": 2.0, "rows": rows}
+    lines = format_report(report).splitlines()
+    assert lines[-4:] == ["Q mean - G of each critic group:",
+                          f"{'agent steps':>12} {'a':>12} {'b':>12}",
+                          f"{'0':>12} {1:>12.4g} {10:>12.4g}", f"{'1-9':>12} {2:>12.4g} {20:>12.4g}"]
+
+
 def test_rrs_heads_are_read_without_their_reward_shift():
     import torch
 
