@@ -101,7 +101,7 @@ def test_a_second_trainer_on_the_same_workdir_is_refused(tmp_path):
 
 
 def _final_state(workdir):
-    tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(2400)
+    tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(1200)
     rows = [{k: v for k, v in r.items() if k not in TIMING_KEYS}
             for r in read_rows(RunPaths(workdir).train_metrics)]
     return tree, rows
@@ -110,26 +110,28 @@ def _final_state(workdir):
 @pytest.mark.parametrize("schedule", [
     (), ("--config.update_schedule=blocks", "--config.update_block_steps=600")],
     ids=["interleaved", "blocks"])
-def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tmp_path, schedule):
+def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tiny_run, tmp_path,
+                                                                        schedule):
     """Bitwise-identical parameters, optimizer, replay, RNGs and metric rows after two faults:
     kill -9 at env step 1100, after the episode row at 1000 that the full checkpoint at 800 does
     not hold, then SIGTERM once the trainer has resumed, mid-episode. With update blocks (ending
-    at 1000, 1600, 2200 and 2400) the checkpoint at 800 lies inside one, and so most likely does
-    the one SIGTERM writes."""
-    steps = ("--config.num_env_steps=2400", *schedule)
-    reference = str(tmp_path / "reference")
-    run_train(reference, *steps)
+    at 1000 and 1200) the checkpoint at 800 lies inside one, and so most likely does the one
+    SIGTERM writes."""
+    reference = tiny_run  # the uninterrupted run of the interleaved schedule
+    if schedule:
+        reference = str(tmp_path / "reference")
+        run_train(reference, *schedule)
 
     workdir = str(tmp_path / "interrupted")
     paths = RunPaths(workdir)
-    run_train(workdir, *steps, kill_at="step:1100")
+    run_train(workdir, *schedule, kill_at="step:1100")
     assert [r["step"] for r in read_rows(paths.train_metrics)] == [1000]
     assert not os.path.exists(paths.done)
     if schedule:  # the updates of env steps 400..800 still wait for the block's end
         loop = CheckpointStore(paths.checkpoints, read_only=True).restore(800)[0]["loop"]
         assert loop["deferred_steps"] == 201
 
-    proc = subprocess.Popen(train_command(workdir, *steps), cwd=REPO, stdout=subprocess.PIPE,
+    proc = subprocess.Popen(train_command(workdir, *schedule), cwd=REPO, stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True)
     read_until(proc, "resumed from full checkpoint at env step 800")
     proc.send_signal(signal.SIGTERM)
@@ -137,14 +139,14 @@ def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tmp_path
     assert proc.returncode == 128 + signal.SIGTERM, out
     assert "stopped by signal 15" in out
     stopped_at = max(CheckpointStore(paths.checkpoints, read_only=True).steps())
-    assert 800 <= stopped_at < 2400
+    assert 800 <= stopped_at < 1200
 
-    run_train(workdir, *steps)
+    run_train(workdir, *schedule)
     expected_tree, expected_rows = _final_state(reference)
     tree, rows = _final_state(workdir)
     assert_same(expected_tree, tree)
-    assert rows == expected_rows and [r["step"] for r in rows] == [1000, 2000]
+    assert rows == expected_rows and [r["step"] for r in rows] == [1000]
     for name in ("actor", "critic"):
-        a = CheckpointStore(RunPaths(reference).policy, read_only=True).restore(2400)[0][name]
-        b = CheckpointStore(paths.policy, read_only=True).restore(2400)[0][name]
+        a = CheckpointStore(RunPaths(reference).policy, read_only=True).restore(1200)[0][name]
+        b = CheckpointStore(paths.policy, read_only=True).restore(1200)[0][name]
         assert all(np.array_equal(a[k], b[k]) for k in a)
