@@ -98,6 +98,8 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, wid
                 step: int = 0) -> tuple[float, int]:
     """One deterministic episode; returns (return, env steps) and feeds frames to `video`.
     `step`, the checkpoint's, names the episode's kill points (WORKSPACE.md's test hook)."""
+    import numpy as np
+
     from gac_dmc.video import render_frame
 
     time_step = env.reset()
@@ -107,6 +109,9 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, wid
     while not time_step.last():
         _CtrlC.check()
         action, _ = agent.act(time_step.observation, "eval")
+        if not np.isfinite(action).all():  # MuJoCo would stop with a PhysicsError
+            raise ValueError(f"its action became {action[~np.isfinite(action)][0]} at env step "
+                             f"{steps} of an episode")
         time_step = env.step(action)
         total += float(time_step.reward)
         steps += env.last_control_steps()

@@ -9,10 +9,12 @@ import sys
 import time
 
 import imageio.v2 as imageio
+import numpy as np
 import pytest
 
 from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, evaluate_command, run_evaluate,
                       run_module, train_command)
+from gac_dmc.checkpointing import CheckpointStore, restore_path
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
 
@@ -100,12 +102,20 @@ def test_a_corrupt_checkpoint_is_reported_and_skipped_and_a_fault_of_the_machine
     broken = os.path.join(paths.policy, "400")
     with open(os.path.join(broken, "meta", "metadata"), "w") as f:
         f.write("{not json")
+    # Whole, of a policy that acts NaN (a run of an older version could have saved one): MuJoCo
+    # must not see the action.
+    nan_acting = os.path.join(paths.policy, "800")
+    tree, meta = restore_path(nan_acting)
+    tree["actor"] = {k: np.full_like(v, np.nan) for k, v in tree["actor"].items()}
+    shutil.rmtree(nan_acting)
+    CheckpointStore(paths.policy).save(800, tree, meta)
     proc = run_evaluate(f"--workdir={run_copy}", "--once")
-    assert f"checkpoint {broken} failed" in proc.stderr
+    assert f"checkpoint {broken} failed" in proc.stderr and "Traceback" not in proc.stderr
     rows = read_rows(paths.eval_scores)
     assert [(r["step"], r["status"]) for r in rows] == [
-        (0, "ok"), (400, "failed"), (800, "ok"), (1200, "ok")]
+        (0, "ok"), (400, "failed"), (800, "failed"), (1200, "ok")]
     assert broken in rows[1]["error"]
+    assert rows[2]["error"] == "its action became nan at env step 0 of an episode"
 
 
 def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path):
