@@ -1,4 +1,5 @@
-"""Test hook: with `GAC_DMC_KILL_AT=<point>` the trainer or evaluator SIGKILLs itself at that point.
+"""Test hook: with `GAC_DMC_KILL_AT=<point>` the trainer or evaluator SIGKILLs itself at that point
+(`<point>@TERM`: sends itself SIGTERM there, which its handler acts on as on any other).
 
 Fault tests then kill at the same moment on a busy machine as on an idle one. The points are listed
 in WORKSPACE.md. Unset (every real run), `ARMED` is False and a kill point is one comparison.
@@ -9,11 +10,11 @@ from __future__ import annotations
 import os
 import signal
 
-_POINT = os.environ.get("GAC_DMC_KILL_AT") or None
-ARMED = _POINT is not None
+_POINT, _, _SIGNAL = (os.environ.get("GAC_DMC_KILL_AT") or "").partition("@")
+ARMED = bool(_POINT)
 
 
 def kill_at(*parts: object) -> None:
     """Dies as `kill -9` would, with no cleanup, when `parts` joined by ':' name the armed point."""
     if ARMED and ":".join(map(str, parts)) == _POINT:
-        os.kill(os.getpid(), signal.SIGKILL)
+        os.kill(os.getpid(), signal.SIGTERM if _SIGNAL == "TERM" else signal.SIGKILL)

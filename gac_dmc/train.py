@@ -102,18 +102,16 @@ class Trainer:
 
     # ---- checkpoints -------------------------------------------------------------------------
     def _finite(self, agent_tree: dict[str, Any]) -> dict[str, Any]:
-        """The agent's saved tree, after checking that its networks hold no NaN or inf and that
-        the policy's action where it acts next is finite (a resumed run would start there)."""
+        """The agent's saved tree, after checking that its networks hold no NaN or inf and give
+        none at the newest observation (a run resumed from them would diverge at once)."""
         env_steps = self.loop["env_steps"]
         for name in ("actor", "critic"):
             for key, array in agent_tree[name].items():
                 if not np.isfinite(array).all():
                     raise self._diverged(f"non-finite {name} parameter {key}", env_steps)
-        if self.loop["obs"] is not None:  # evaluation mode draws no randomness and changes nothing
-            action, _ = self.agent.act(self.loop["obs"], "eval")
-            if not np.isfinite(action).all():
-                bad = action[~np.isfinite(action)][0]
-                raise self._diverged(f"the policy's action became {bad}", env_steps)
+        broken = self.loop["obs"] is not None and self.agent.nonfinite_output(self.loop["obs"])
+        if broken:
+            raise self._diverged(f"the {broken}'s output became non-finite", env_steps)
         return agent_tree
 
     def save_full(self) -> None:

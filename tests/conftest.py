@@ -125,16 +125,6 @@ def run_train(workdir: str, *overrides: str, check: bool = True, kill_at: str | 
     return _finished(proc, "trainer", check, kill_at)
 
 
-def read_until(proc: subprocess.Popen, text: str) -> str:
-    """Blocks until a line of `proc`'s text stdout contains `text`; returns the output so far."""
-    seen = []
-    for line in proc.stdout:
-        seen.append(line)
-        if text in line:
-            return "".join(seen)
-    raise AssertionError(f"exited ({proc.wait()}) before printing {text!r}:\n{''.join(seen)}")
-
-
 @pytest.fixture(scope="session")
 def tiny_run(tmp_path_factory):
     """A finished tiny walker-walk GAC run (policy steps 0, 400, 800, 1200), shared read-only."""

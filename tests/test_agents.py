@@ -165,3 +165,18 @@ def test_the_policy_runs_without_gac_dmc_as_workspace_md_describes():
     np.testing.assert_allclose(np.tanh(mu), agent.act(obs, "eval")[0], atol=1e-6)
     _, torch_log_std = agent.actor(torch.as_tensor(obs)[None])
     np.testing.assert_allclose(log_std, torch_log_std[0].detach().numpy(), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", ["gac", "sac", "td3", "oac", "rrs"])
+def test_nonfinite_output_names_the_broken_network_and_changes_nothing(name):
+    from gac_dmc.agents import agent_class
+
+    agent = tiny(agent_class(name), normalize_obs=True)
+    obs = np.random.default_rng(0).normal(size=OBS).astype(np.float32)
+    before = (agent.generator.get_state(), agent.obs_norm.count)
+    assert agent.nonfinite_output(obs) is None
+    assert torch.equal(agent.generator.get_state(), before[0]) and agent.obs_norm.count == before[1]
+    for network in ("critic", "actor"):  # the actor's is looked at first
+        with torch.no_grad():
+            next(getattr(agent, network).parameters()).fill_(float("inf"))
+        assert agent.nonfinite_output(obs) == network

@@ -211,11 +211,14 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
 
 @pytest.mark.slow
 @pytest.mark.parametrize("agent, steps, what", [
-    # the first update broke the actor, and the checkpoint at 400 would have kept it
-    ("sac", (), "the policy's action became nan at env step 400"),
+    # the first update broke the networks, and the checkpoints at 400 would have kept them
+    ("sac", (), "the actor's output became non-finite at env step 400"),
     # a warm-up long enough for an episode: the ETA's timing on a copy diverges first, silently
     ("gac", ("--config.warmup_steps=1100",), "pi_E's candidate score became inf at env step 1100"),
-    ("td3", (), "critic_loss became nan at env step 402")])  # the next update's loss
+    ("td3", (), "the critic's output became non-finite at env step 400"),
+    # no save at 400 to look first: the next update's loss
+    ("td3", ("--config.eval_interval=1200", "--config.checkpoint_interval=1200"),
+     "critic_loss became nan at env step 402")])
 def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path, agent, steps,
                                                                           what):
     workdir = str(tmp_path / "run")

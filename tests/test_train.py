@@ -9,7 +9,7 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import (HANG_GUARD_S, REPO, assert_same, read_until, run_evaluate, run_train,
+from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
                       train_command)
 from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.metrics import TIMING_KEYS, read_rows
@@ -114,9 +114,8 @@ def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tiny_run
                                                                         schedule):
     """Bitwise-identical parameters, optimizer, replay, RNGs and metric rows after two faults:
     kill -9 at env step 1100, after the episode row at 1000 that the full checkpoint at 800 does
-    not hold, then SIGTERM once the trainer has resumed, mid-episode. With update blocks (ending
-    at 1000 and 1200) the checkpoint at 800 lies inside one, and so most likely does the one
-    SIGTERM writes."""
+    not hold, then SIGTERM at 900, once the trainer has resumed, mid-episode. With update blocks
+    (ending at 1000 and 1200) both checkpoints lie inside one."""
     reference = tiny_run  # the uninterrupted run of the interleaved schedule
     if schedule:
         reference = str(tmp_path / "reference")
@@ -131,15 +130,13 @@ def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tiny_run
         loop = CheckpointStore(paths.checkpoints, read_only=True).restore(800)[0]["loop"]
         assert loop["deferred_steps"] == 201
 
-    proc = subprocess.Popen(train_command(workdir, *schedule), cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    read_until(proc, "resumed from full checkpoint at env step 800")
-    proc.send_signal(signal.SIGTERM)
-    out, _ = proc.communicate(timeout=HANG_GUARD_S)
-    assert proc.returncode == 128 + signal.SIGTERM, out
-    assert "stopped by signal 15" in out
-    stopped_at = max(CheckpointStore(paths.checkpoints, read_only=True).steps())
-    assert 800 <= stopped_at < 1200
+    proc = subprocess.run(train_command(workdir, *schedule), cwd=REPO, capture_output=True,
+                          text=True, timeout=HANG_GUARD_S,
+                          env={**os.environ, "GAC_DMC_KILL_AT": "step:900@TERM"})
+    assert proc.returncode == 128 + signal.SIGTERM, proc.stderr[-3000:]
+    assert "resumed from full checkpoint at env step 800" in proc.stdout
+    assert "stopped by signal 15 at env step 900" in proc.stdout
+    assert max(CheckpointStore(paths.checkpoints, read_only=True).steps()) == 900
 
     run_train(workdir, *schedule)
     expected_tree, expected_rows = _final_state(reference)

@@ -90,6 +90,17 @@ class ActorCritic:
             self.obs_norm.update(obs)
         return self.normalize(torch.as_tensor(obs, device=self.device).unsqueeze(0))
 
+    @torch.inference_mode()
+    def nonfinite_output(self, obs: np.ndarray) -> str | None:
+        """Which network's output at `obs` is NaN or inf ("actor", then "critic" at the policy's
+        action; None: neither), with no side effect: such networks diverge whatever the rates."""
+        obs_t = self.observe(obs, "eval")
+        out = self.actor(obs_t)
+        if not all(torch.isfinite(o).all() for o in (out if isinstance(out, tuple) else (out,))):
+            return "actor"
+        action = torch.as_tensor(self.act(obs, "eval")[0], device=self.device).unsqueeze(0)
+        return None if torch.isfinite(self.critic(obs_t, action)).all() else "critic"
+
     def uniform_action(self, like: torch.Tensor) -> torch.Tensor:
         """Uniform in [-1, 1]^A, from the agent's RNG: warm-up with warmup_actions="uniform"."""
         return torch.rand(like.shape, generator=self.generator, device=self.device) * 2.0 - 1.0
