@@ -172,7 +172,7 @@ def test_a_failed_run_is_reported_with_its_own_line_and_resumes_once_fixed(tmp_p
     failed, last = proc.stderr.strip().splitlines()[-2:]
     error = failed.split(": ", 1)[1].rsplit(" (log: ", 1)[0]
     assert failed.startswith(f"FAILED {root}/walker-walk/sac/seed0: gac_dmc.train: error: ") \
-        and "became nan at env step" in error, failed
+        and "output became non-finite at env step" in error, failed
     assert last == "sweep: 1 of 1 runs did not finish; rerun the same command to resume"
     status = subprocess.run([sys.executable, "launch/status.py", f"--root={root}"], cwd=REPO,
                             capture_output=True, text=True, timeout=HANG_GUARD_S)
