@@ -15,6 +15,7 @@ ARMED = bool(_POINT)
 
 
 def kill_at(*parts: object) -> None:
-    """Dies as `kill -9` would, with no cleanup, when `parts` joined by ':' name the armed point."""
+    """Dies as `kill -9` would, with no cleanup (or, armed with @TERM, gets the SIGTERM of a
+    `kill`), when `parts` joined by ':' name the armed point."""
     if ARMED and ":".join(map(str, parts)) == _POINT:
         os.kill(os.getpid(), signal.SIGTERM if _SIGNAL == "TERM" else signal.SIGKILL)
