@@ -41,7 +41,8 @@ _EVAL_INTERVAL = flags.DEFINE_integer(
     "eval_interval", 10_000, "Env steps between evaluations (and full checkpoints).")
 _VARIANT = flags.DEFINE_string(
     "variant", None, "Name of the runs' variant in the CSV; default: the config file's name and "
-    "the overrides, e.g. 'gac_plus agent.bf16=true'.")
+    "the overrides, e.g. 'gac_plus agent.bf16=true'. With --table_only, several joined by ' + ' "
+    "are read as one (seeds of one benchmark run at two precisions).")
 _VERSUS = flags.DEFINE_string(
     "versus", None, "Also print each agent minus the same agent of this variant, e.g. base.")
 _VERSUS_AGENT = flags.DEFINE_string(
@@ -99,7 +100,7 @@ def variant(bf16: bool | None = None) -> str:
     when the runs train in bf16 (`bf16`, default: what overrides() resolves to here) and nothing
     when in fp32, as every variant did before precision followed the hardware."""
     if _VARIANT.value:
-        return _VARIANT.value
+        return results.variant_label(_VARIANT.value)
     named = [o for o in overrides() if not o.startswith("--config.agent.bf16=")]
     if bf16 is None:
         bf16 = any(o.lower() == "--config.agent.bf16=true" for o in overrides())
@@ -204,11 +205,16 @@ def main(argv: list[str]) -> None:
         sys.exit(f"bench/learning.py: error: unexpected arguments {argv[1:]}")
     if _VERSUS_AGENT.value and not _VERSUS.value:
         sys.exit("bench/learning.py: error: --versus_agent needs --versus=<variant>")
+    versus = results.variant_label(_VERSUS.value) if _VERSUS.value else None
     try:
+        joined = len(results.variant_names(variant())) > 1
+        if joined and not _TABLE_ONLY.value:
+            sys.exit(f"bench/learning.py: error: --variant={variant()!r} joins variants with "
+                     "' + ', which only a table reads: add --table_only, or name one variant")
         if _DRY_RUN.value:
             sys.exit(subprocess.call([*sweep_command(), "--dry_run"], cwd=REPO))
         if _TABLE_ONLY.value:
-            if os.path.isdir(root()):
+            if os.path.isdir(root()) and not joined:
                 record(commit())
         else:
             run_grid()
@@ -217,6 +223,10 @@ def main(argv: list[str]) -> None:
         first_rewards = results.select(
             results.read(_FIRST_REWARD.value, results.FIRST_REWARD_COLUMNS, results.RUN_KEY),
             benchmark=_BENCHMARK.value, seed=parse_seeds(_SEEDS.value))
+        for spec in {variant(), versus} - {None}:
+            if len(results.variant_names(spec)) > 1:  # its rows again, under the joined name
+                rows += results.join_variants(rows, spec)
+                first_rewards += results.join_variants(first_rewards, spec)
     except (results.ResultsError, ConfigError, RowsError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
     steps, agents = _ENV_STEPS.value, _AGENTS.value
@@ -241,11 +251,11 @@ def main(argv: list[str]) -> None:
         print("\nFirst non-zero training reward (env steps, and pi_E at that action; warm-up acts "
               "without pi_E):\n")
         print(first)
-    if _VERSUS.value:
+    if versus:
         other = f"{_VERSUS_AGENT.value} of" if _VERSUS_AGENT.value else "itself in"
-        print(f"\nEach agent minus {other} variant {_VERSUS.value!r}, with 95% Welch "
+        print(f"\nEach agent minus {other} variant {versus!r}, with 95% Welch "
               "intervals:\n")
-        pairs = [((a, variant()), (_VERSUS_AGENT.value or a, _VERSUS.value)) for a in agents]
+        pairs = [((a, variant()), (_VERSUS_AGENT.value or a, versus)) for a in agents]
         print(differences(rows, tasks, [(x, y) for x, y in pairs if x != y], steps))
 
 

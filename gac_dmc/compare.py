@@ -24,7 +24,8 @@ from gac_dmc.stats import bootstrap_ci, interquartile_mean
 _OUTPUT_DIR = flags.DEFINE_string(
     "output_dir", None, "Where to write; default <root>/compare, or <csv name>_compare/.")
 _VARIANTS = flags.DEFINE_multi_string(
-    "variant", [], "Only these variants of a results CSV's rows (repeat the flag); default all.")
+    "variant", [], "Only these variants of a results CSV's rows (repeat the flag; ' + ' joins "
+    "several into one group); default all.")
 
 
 def run_scores(curve: dict[int, float]) -> tuple[float, float, int] | None:

@@ -90,25 +90,27 @@ def require_rows(tables: dict[str, list[dict]], variants: list[str],
     rows = [r for table in tables.values() for r in table]
     where = ", ".join(tables)
     held = sorted({r["variant"] for r in rows})
-    for variant in variants:
+    for variant in (name for spec in variants for name in results.variant_names(spec)):
         if variant not in held:
             raise results.ResultsError(f"no rows of variant {variant!r} in {where}; variants "
                                        f"there: {', '.join(held) or 'none'}")
-    for agent, variant in curves:
-        if variants and variant not in variants:
-            raise results.ResultsError(f"the curve {agent}:{variant} is of a variant that "
-                                       f"--variant leaves out ({', '.join(variants)})")
+    allowed = {name for spec in variants for name in results.variant_names(spec)}
+    for agent, spec in curves:
         of_agent = sorted({r["variant"] for r in rows if r["agent"] == agent})
-        if variant not in of_agent:
-            raise results.ResultsError(f"no rows of agent {agent!r} in variant {variant!r} in "
-                                       f"{where}; {agent}'s variants there: "
-                                       f"{', '.join(of_agent) or 'none'}")
+        for variant in results.variant_names(spec):
+            if variants and variant not in allowed:
+                raise results.ResultsError(f"the curve {agent}:{spec} is of a variant that "
+                                           f"--variant leaves out ({', '.join(variants)})")
+            if variant not in of_agent:
+                raise results.ResultsError(f"no rows of agent {agent!r} in variant {variant!r} "
+                                           f"in {where}; {agent}'s variants there: "
+                                           f"{', '.join(of_agent) or 'none'}")
 
 
 def load_groups(paths: list[str], variants: list[str] | None = None,
                 curves: list[tuple[str, str]] | None = None) -> Groups:
     """The curves of every source; `variants` keeps only those variants of a CSV's rows, `curves`
-    only those (agent, variant) pairs."""
+    only those (agent, variant) pairs; a variant may join several with ' + ' into one group."""
     from gac_dmc import results
 
     groups: Groups = collections.defaultdict(lambda: collections.defaultdict(list))
@@ -117,9 +119,11 @@ def load_groups(paths: list[str], variants: list[str] | None = None,
     tables = {p: results.read(p) for p in paths if p.endswith(".csv")}
     require_rows(tables, variants or [], curves or [])
     for rows in tables.values():
-        rows = results.select(rows, variant=variants) if variants else rows
-        if curves:
-            rows = [r for r in rows if (r["agent"], r["variant"]) in curves]
+        if curves:  # within --variant's names, as require_rows checked
+            rows = [r for agent, spec in curves
+                    for r in results.join_variants(results.select(rows, agent=agent), spec)]
+        elif variants:
+            rows = [r for spec in variants for r in results.join_variants(rows, spec)]
         sources.append(csv_groups(rows))
     for source in sources:
         for task, labels in source.items():

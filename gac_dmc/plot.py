@@ -23,11 +23,12 @@ from gac_dmc.workdir import open_new
 _OUTPUT = flags.DEFINE_string(
     "output", None, "PNG to write; default <the one folder given>/plots/learning_curves.png.")
 _VARIANTS = flags.DEFINE_multi_string(
-    "variant", [], "Only these variants of a results CSV's rows (repeat the flag); default all.")
+    "variant", [], "Only these variants of a results CSV's rows (repeat the flag; ' + ' joins "
+    "several into one group); default all.")
 _TASKS = flags.DEFINE_list("tasks", [], "Only these tasks' panels; default every task.")
 _CURVES = flags.DEFINE_multi_string(
     "curve", [], "Only these curves of a results CSV, as agent:variant, e.g. 'sac:base' (repeat "
-    "the flag); default all.")
+    "the flag); a variant may join several with ' + ', as one curve; default all.")
 _ANCHORS = flags.DEFINE_string(
     "anchors", None, "Published returns to mark, e.g. ../shared/anchors/dmc_returns.csv.")
 

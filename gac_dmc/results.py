@@ -202,6 +202,34 @@ def select(rows: Iterable[dict[str, Any]], **equal: Any) -> list[dict[str, Any]]
     return [r for r in rows if matches(r)]
 
 
+def variant_names(spec: str) -> list[str]:
+    """The variants a spec names: one, or several joined by ' + ' (read as one: join_variants)."""
+    return [name.strip() for name in spec.split(" + ")]
+
+
+def variant_label(spec: str) -> str:
+    """How rows of a spec are labelled: its names joined by ' + '."""
+    return " + ".join(variant_names(spec))
+
+
+def join_variants(rows: Iterable[dict[str, Any]], spec: str) -> list[dict[str, Any]]:
+    """The rows of the variants that `spec` names, each labelled with the spec, so that the seeds
+    of one benchmark run under two names (bf16 on one machine, fp32 on another) are one group. A
+    seed that several of them hold is taken from the last one named (a rerun under a new name
+    replaces a run that was lost), never averaged with itself."""
+    names = variant_names(spec)
+    rows = [r for r in rows if r["variant"] in names]
+    source: dict[tuple, int] = {}  # run -> index in names of the variant its rows come from
+    for r in rows:
+        source[_run(r)] = max(source.get(_run(r), 0), names.index(r["variant"]))
+    label = variant_label(spec)
+    return [dict(r, variant=label) for r in rows if names.index(r["variant"]) == source[_run(r)]]
+
+
+def _run(row: dict[str, Any]) -> tuple:
+    return row["benchmark"], row["task"], row["agent"], row["seed"]
+
+
 def curves(rows: Iterable[dict[str, Any]]) -> dict[tuple, dict[int, float]]:
     """(benchmark, task, agent, variant, seed) -> {env steps: evaluation return}."""
     out: dict[tuple, dict[int, float]] = {}

@@ -339,6 +339,57 @@ def test_a_variant_or_curve_that_no_csv_holds_is_named_with_what_they_hold(tmp_p
             load_groups([csv_path], variants, curves)
 
 
+def test_joined_variants_are_one_group_each_seed_from_the_last_that_holds_it(tmp_path):
+    from gac_dmc import results
+    from gac_dmc.curves import load_groups
+
+    rows = [_row("humanoid-walk", "sac", 0, 0, 1.0, "bf16"),
+            *(_row("humanoid-walk", "sac", 1, s, 5.0, "bf16") for s in (0, 50)),  # lost at 50
+            *(_row("humanoid-walk", "sac", 1, s, 7.0, "fp32") for s in (0, 50, 100)),
+            _row("humanoid-walk", "sac", 2, 0, 9.0, "fp32"),
+            _row("humanoid-walk", "gac", 0, 0, 3.0, "bf16")]
+    joined = results.join_variants(rows, "bf16 + fp32")
+    assert {r["variant"] for r in joined} == {"bf16 + fp32"}
+    assert sorted((r["agent"], r["seed"], r["env_steps"], r["eval_return"]) for r in joined) == [
+        ("gac", 0, 0, 3.0), ("sac", 0, 0, 1.0), ("sac", 1, 0, 7.0), ("sac", 1, 50, 7.0),
+        ("sac", 1, 100, 7.0), ("sac", 2, 0, 9.0)]
+    assert [r["eval_return"] for r in results.join_variants(rows, "fp32 + bf16")
+            if r["seed"] == 1] == [5.0, 5.0]  # the order says which name a seed comes from
+    assert results.join_variants(rows, "fp32") == results.select(rows, variant="fp32")
+    csv_path = str(tmp_path / "learning.csv")
+    results.append(csv_path, rows)
+    groups = load_groups([csv_path], curves=[("sac", "bf16 + fp32"), ("gac", "bf16")])
+    assert {label: len(curves) for label, curves in groups["humanoid-walk"].items()} == {
+        "sac (bf16 + fp32)": 3, "gac (bf16)": 1}
+    with pytest.raises(results.ResultsError, match="no rows of agent 'sac' in variant 'fp16'"):
+        load_groups([csv_path], curves=[("sac", "bf16 + fp16")])
+
+
+@pytest.mark.slow
+def test_a_table_of_joined_variants_compares_them_and_runs_nothing(tmp_path):
+    from gac_dmc import results
+
+    csv_path = tmp_path / "learning.csv"
+    results.append(str(csv_path), [
+        _row("walker-run", agent, seed, 1000, value, ("bf16", "fp32")[seed])
+        for agent, values in (("gac", (300.0, 340.0)), ("sac", (200.0, 220.0)))
+        for seed, value in enumerate(values)])
+    command = [sys.executable, os.path.join(REPO, "bench", "learning.py"), "--tasks=walker-run",
+               "--agents=gac,sac", "--seeds=0-1", "--env_steps=1000", "--variant=bf16 + fp32",
+               f"--root={tmp_path / 'runs'}", f"--results={csv_path}", "--anchors="]
+    proc = subprocess.run([*command, "--table_only"], capture_output=True, text=True, cwd=REPO,
+                          timeout=HANG_GUARD_S)
+    assert proc.returncode == 0, proc.stderr
+    assert "| walker-run | **320.0** ± 20.0 (2: 300, 340) | **210.0** ± 10.0 (2: 200, 220) |" \
+        in proc.stdout
+    assert "| gac (bf16 + fp32) - sac (bf16 + fp32) |" in proc.stdout
+    proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
+        "bench/learning.py: error: --variant='bf16 + fp32' joins variants with ' + ', which only "
+        "a table reads: add --table_only, or name one variant"]
+    assert not os.path.exists(tmp_path / "runs")
+
+
 def test_training_diagnostics_are_means_since_the_previous_evaluation(tmp_path):
     from gac_dmc import results
 
