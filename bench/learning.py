@@ -23,6 +23,7 @@ from absl import flags
 from gac_dmc import results
 from gac_dmc.cli import parse_seeds, run_app
 from gac_dmc.config import ConfigError, read_saved, require_config_file
+from gac_dmc.curves import require_rows
 from gac_dmc.envs import published_task
 from gac_dmc.metrics import RowsError
 from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
@@ -208,9 +209,10 @@ def main(argv: list[str]) -> None:
     versus = results.variant_label(_VERSUS.value) if _VERSUS.value else None
     try:
         joined = len(results.variant_names(variant())) > 1
-        if joined and not _TABLE_ONLY.value:
+        if joined and (_DRY_RUN.value or not _TABLE_ONLY.value):
             sys.exit(f"bench/learning.py: error: --variant={variant()!r} joins variants with "
-                     "' + ', which only a table reads: add --table_only, or name one variant")
+                     "' + ', which only --table_only reads (no grid, no --dry_run); name one "
+                     "variant to run")
         if _DRY_RUN.value:
             sys.exit(subprocess.call([*sweep_command(), "--dry_run"], cwd=REPO))
         if _TABLE_ONLY.value:
@@ -218,15 +220,18 @@ def main(argv: list[str]) -> None:
                 record(commit())
         else:
             run_grid()
-        rows = results.select(results.read(_RESULTS.value), benchmark=_BENCHMARK.value,
+        every_row = results.read(_RESULTS.value)
+        rows = results.select(every_row, benchmark=_BENCHMARK.value,
                               seed=parse_seeds(_SEEDS.value))
         first_rewards = results.select(
             results.read(_FIRST_REWARD.value, results.FIRST_REWARD_COLUMNS, results.RUN_KEY),
             benchmark=_BENCHMARK.value, seed=parse_seeds(_SEEDS.value))
         for spec in {variant(), versus} - {None}:
             if len(results.variant_names(spec)) > 1:  # its rows again, under the joined name
-                rows += results.join_variants(rows, spec)
-                first_rewards += results.join_variants(first_rewards, spec)
+                require_rows({_RESULTS.value: every_row}, [spec], [])
+                sources = results.variant_sources(rows, spec)  # the same runs in both tables
+                rows += results.join_variants(rows, spec, sources)
+                first_rewards += results.join_variants(first_rewards, spec, sources)
     except (results.ResultsError, ConfigError, RowsError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
     steps, agents = _ENV_STEPS.value, _AGENTS.value

@@ -94,13 +94,13 @@ def require_rows(tables: dict[str, list[dict]], variants: list[str],
         if variant not in held:
             raise results.ResultsError(f"no rows of variant {variant!r} in {where}; variants "
                                        f"there: {', '.join(held) or 'none'}")
-    allowed = {name for spec in variants for name in results.variant_names(spec)}
+    allowed = {results.variant_label(spec) for spec in variants}
     for agent, spec in curves:
+        if variants and results.variant_label(spec) not in allowed:
+            raise results.ResultsError(f"the curve {agent}:{spec} is of a variant that "
+                                       f"--variant leaves out ({', '.join(variants)})")
         of_agent = sorted({r["variant"] for r in rows if r["agent"] == agent})
         for variant in results.variant_names(spec):
-            if variants and variant not in allowed:
-                raise results.ResultsError(f"the curve {agent}:{spec} is of a variant that "
-                                           f"--variant leaves out ({', '.join(variants)})")
             if variant not in of_agent:
                 raise results.ResultsError(f"no rows of agent {agent!r} in variant {variant!r} "
                                            f"in {where}; {agent}'s variants there: "
@@ -118,8 +118,9 @@ def load_groups(paths: list[str], variants: list[str] | None = None,
     sources = [run_groups(find_runs(folders))] if folders else []
     tables = {p: results.read(p) for p in paths if p.endswith(".csv")}
     require_rows(tables, variants or [], curves or [])
-    for rows in tables.values():
-        if curves:  # within --variant's names, as require_rows checked
+    if tables:  # one table, so that a joined variant takes each seed once across the CSVs
+        rows = [r for table in tables.values() for r in table]
+        if curves:  # among --variant's, as require_rows checked
             rows = [r for agent, spec in curves
                     for r in results.join_variants(results.select(rows, agent=agent), spec)]
         elif variants:

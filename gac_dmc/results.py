@@ -204,7 +204,8 @@ def select(rows: Iterable[dict[str, Any]], **equal: Any) -> list[dict[str, Any]]
 
 def variant_names(spec: str) -> list[str]:
     """The variants a spec names: one, or several joined by ' + ' (read as one: join_variants)."""
-    return [name.strip() for name in spec.split(" + ")]
+    names = [name.strip() for name in spec.split(" + ")]
+    return [name for i, name in enumerate(names) if name not in names[i + 1:]]
 
 
 def variant_label(spec: str) -> str:
@@ -212,18 +213,29 @@ def variant_label(spec: str) -> str:
     return " + ".join(variant_names(spec))
 
 
-def join_variants(rows: Iterable[dict[str, Any]], spec: str) -> list[dict[str, Any]]:
-    """The rows of the variants that `spec` names, each labelled with the spec, so that the seeds
-    of one benchmark run under two names (bf16 on one machine, fp32 on another) are one group. A
-    seed that several of them hold is taken from the last one named (a rerun under a new name
-    replaces a run that was lost), never averaged with itself."""
-    names = variant_names(spec)
-    rows = [r for r in rows if r["variant"] in names]
-    source: dict[tuple, int] = {}  # run -> index in names of the variant its rows come from
+def variant_sources(rows: Iterable[dict[str, Any]], spec: str) -> dict[tuple, str]:
+    """(benchmark, task, agent, seed) -> the variant of `spec` whose rows a joined group takes
+    for that run: the last one named that holds it (a rerun under a new name replaces a run that
+    was lost), so that no seed is averaged with itself."""
+    rank = {name: i for i, name in enumerate(variant_names(spec))}
+    sources: dict[tuple, str] = {}
     for r in rows:
-        source[_run(r)] = max(source.get(_run(r), 0), names.index(r["variant"]))
+        run = _run(r)
+        if r["variant"] in rank and (run not in sources or
+                                     rank[r["variant"]] > rank[sources[run]]):
+            sources[run] = r["variant"]
+    return sources
+
+
+def join_variants(rows: Iterable[dict[str, Any]], spec: str,
+                  sources: dict[tuple, str] | None = None) -> list[dict[str, Any]]:
+    """The rows of the variants that `spec` names, labelled with the spec, so that the seeds of
+    one benchmark run under two names (bf16 on one machine, fp32 on another) are one group; each
+    run from its variant in `sources` (default: variant_sources of these rows)."""
+    rows = list(rows)
+    sources = variant_sources(rows, spec) if sources is None else sources
     label = variant_label(spec)
-    return [dict(r, variant=label) for r in rows if names.index(r["variant"]) == source[_run(r)]]
+    return [dict(r, variant=label) for r in rows if sources.get(_run(r)) == r["variant"]]
 
 
 def _run(row: dict[str, Any]) -> tuple:

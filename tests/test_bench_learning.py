@@ -356,13 +356,19 @@ def test_joined_variants_are_one_group_each_seed_from_the_last_that_holds_it(tmp
     assert [r["eval_return"] for r in results.join_variants(rows, "fp32 + bf16")
             if r["seed"] == 1] == [5.0, 5.0]  # the order says which name a seed comes from
     assert results.join_variants(rows, "fp32") == results.select(rows, variant="fp32")
-    csv_path = str(tmp_path / "learning.csv")
-    results.append(csv_path, rows)
-    groups = load_groups([csv_path], curves=[("sac", "bf16 + fp32"), ("gac", "bf16")])
+    bf16, fp32 = str(tmp_path / "bf16.csv"), str(tmp_path / "fp32.csv")  # one CSV per machine
+    results.append(bf16, results.select(rows, variant="bf16"))
+    results.append(fp32, results.select(rows, variant="fp32"))
+    groups = load_groups([bf16, fp32], curves=[("sac", "bf16 + fp32"), ("gac", "bf16")])
     assert {label: len(curves) for label, curves in groups["humanoid-walk"].items()} == {
         "sac (bf16 + fp32)": 3, "gac (bf16)": 1}
+    assert {label: len(curves) for label, curves in
+            load_groups([bf16, fp32], ["bf16 + fp32"])["humanoid-walk"].items()} == {
+        "gac": 1, "sac": 3}
     with pytest.raises(results.ResultsError, match="no rows of agent 'sac' in variant 'fp16'"):
-        load_groups([csv_path], curves=[("sac", "bf16 + fp16")])
+        load_groups([bf16, fp32], curves=[("sac", "bf16 + fp16")])
+    with pytest.raises(results.ResultsError, match="the curve sac:bf16 is of a variant that "):
+        load_groups([bf16, fp32], ["bf16 + fp32"], [("sac", "bf16")])
 
 
 @pytest.mark.slow
@@ -383,10 +389,15 @@ def test_a_table_of_joined_variants_compares_them_and_runs_nothing(tmp_path):
     assert "| walker-run | **320.0** ± 20.0 (2: 300, 340) | **210.0** ± 10.0 (2: 200, 220) |" \
         in proc.stdout
     assert "| gac (bf16 + fp32) - sac (bf16 + fp32) |" in proc.stdout
+    typo = [*command[:6], "--variant=bf16 + fp3", *command[7:], "--table_only"]
+    proc = subprocess.run(typo, capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
+        f"bench/learning.py: error: no rows of variant 'fp3' in {csv_path}; variants there: "
+        "bf16, fp32"]
     proc = subprocess.run(command, capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
         "bench/learning.py: error: --variant='bf16 + fp32' joins variants with ' + ', which only "
-        "a table reads: add --table_only, or name one variant"]
+        "--table_only reads (no grid, no --dry_run); name one variant to run"]
     assert not os.path.exists(tmp_path / "runs")
 
 
