@@ -10,6 +10,9 @@ the reward is, and where in an episode the reward comes at all. Where the critic
 things (RRS's heads, one per reward shift) each group's Q mean - G is shown too, each bootstrapped
 with its own mean. Rewards only: a soft critic's
 entropy bonus (alpha times the policy's entropy per step) is in Q and not in the return.
+Where the agent's exploration reports numbers (GAC's pi_E: its weight entropy and the chosen
+candidate's rank), their means are shown by position too, for exploring at those states as the agent
+would at the checkpoint's step: is pi_E greedy where the reward is?
 Writes `<workdir>/plots/critic_bias_<step>.json` and prints the table.
 """
 
@@ -46,12 +49,13 @@ def discounted_returns(reward: np.ndarray, gamma: float, tail: float) -> np.ndar
 
 def by_position(q: np.ndarray, returns: np.ndarray, returns_min: np.ndarray, reward: np.ndarray,
                 position: np.ndarray,
-                groups: dict[str, tuple[np.ndarray, np.ndarray]] | None = None
-                ) -> list[dict[str, Any]]:
+                groups: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+                explore: dict[str, np.ndarray] | None = None) -> list[dict[str, Any]]:
     """One row per ROW_STARTS range of positions: means of Q (over critics, and their min), of the
     returns (tail bootstrapped with the mean, and with the min), their differences, and the share
     of all reward earned there; with `groups` (name: its critics' rows of q, and the returns
-    bootstrapped with their mean) each group's Q mean - G as well."""
+    bootstrapped with their mean) each group's Q mean - G as well, and with `explore` (name: one
+    value per transition) the mean of each."""
     rows, total = [], float(reward.sum())
     bounds = (*ROW_STARTS, np.inf)
     for lo, hi in zip(bounds[:-1], bounds[1:]):
@@ -74,6 +78,8 @@ def by_position(q: np.ndarray, returns: np.ndarray, returns_min: np.ndarray, rew
             rows[-1]["bias_by_group"] = {
                 name: float((q[critics][:, at].mean(0) - g_group[at]).mean())
                 for name, (critics, g_group) in groups.items()}
+        if explore:
+            rows[-1]["explore"] = {name: float(v[at].mean()) for name, v in explore.items()}
     return rows
 
 
@@ -94,7 +100,7 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
     tree, meta = restore_path(os.path.join(paths.checkpoints, str(step)))
     config = ConfigDict(complete_saved(meta["config"]))
     agent = make_agent(config.agent, meta["obs_dim"], meta["act_dim"], device="cpu", seed=0)
-    agent.load_policy_state(tree["agent"])
+    agent.load_state(tree["agent"])  # all of it: GAC's pi_E may wait for a reward (pi_e_from)
     replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
     replay.load_state(tree["replay"])
     chosen = replay.recent_episodes(episodes + 1)
@@ -112,11 +118,17 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
     group_critics = {name: np.flatnonzero(np.array(names) == name) for name in dict.fromkeys(names)}
     group_returns: dict[str, list[np.ndarray]] = {name: [] for name in group_critics}
     qs, returns, returns_min, rewards, positions, episode_returns = [], [], [], [], [], []
+    explored: list[dict[str, float]] = []
+    explore_step = step - config.warmup_steps  # the step argument of the agent's next action
     gamma = config.agent.gamma
     with torch.no_grad():
         for slots in chosen:
-            qs.append(task_q(agent.normalize(torch.as_tensor(data["obs"][slots])),
-                             torch.as_tensor(data["action"][slots])))
+            obs = agent.normalize(torch.as_tensor(data["obs"][slots]))
+            qs.append(task_q(obs, torch.as_tensor(data["action"][slots])))
+            if hasattr(agent, "explore") and explore_step >= 0:  # TD3's noise reports nothing
+                mu, log_std = agent.actor(obs)
+                explored += [agent.explore(obs[t:t + 1], mu[t:t + 1], log_std[t:t + 1],
+                                           explore_step)[1] for t in range(len(slots))]
             last_obs = data["next_obs"][slots[-1]]
             last_action = torch.as_tensor(agent.act(last_obs, "eval")[0]).unsqueeze(0)
             tail = task_q(agent.observe(last_obs, "eval"), last_action)[:, 0]
@@ -132,14 +144,18 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
             episode_returns.append(float(reward.sum()))
     groups = ({name: (critics, np.concatenate(group_returns[name]))
                for name, critics in group_critics.items()} if len(group_critics) > 1 else None)
+    explore = ({name: np.array([info[name] for info in explored]) for name in explored[0]}
+               if explored and explored[0] else None)
     report = {
         "task": config.task, "agent": config.agent.name, "step": step,
         "episodes": len(chosen), "gamma": gamma,
         "episode_return_mean": float(np.mean(episode_returns)),
         "rows": by_position(np.concatenate(qs, 1), np.concatenate(returns),
                             np.concatenate(returns_min), np.concatenate(rewards),
-                            np.concatenate(positions), groups),
+                            np.concatenate(positions), groups, explore),
     }
+    if explore:
+        report["explore_step"] = explore_step
     if "log_alpha" in tree["agent"]:
         report["alpha"] = float(np.exp(np.asarray(tree["agent"]["log_alpha"])))
     path = os.path.join(paths.root, "plots", f"critic_bias_{step}.json")
@@ -167,6 +183,14 @@ def format_report(report: dict[str, Any]) -> str:
         for r in report["rows"]:
             lines.append(f"{r['steps']:>12} " + " ".join(
                 f"{r['bias_by_group'][name]:>12.4g}" for name in groups))
+    names = list(report["rows"][0].get("explore", {}))
+    if names:
+        lines.append(f"exploring at these states as at the checkpoint (step {report['explore_step']}"
+                     f" after warm-up):")
+        lines.append(f"{'agent steps':>12} " + " ".join(f"{name:>12}" for name in names))
+        for r in report["rows"]:
+            lines.append(f"{r['steps']:>12} " + " ".join(
+                f"{r['explore'][name]:>12.4g}" for name in names))
     return "\n".join(lines)
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from conftest import run_module
+from gac_dmc.agents import gac
 from gac_dmc.critic_bias import by_position, discounted_returns
 
 
@@ -39,12 +40,30 @@ def test_each_critic_group_is_set_beside_the_returns_of_its_own_bootstrap():
     rows = by_position(q, np.zeros(2), np.zeros(2), reward, position, groups)
     assert [r["bias_by_group"] for r in rows] == [{"a": 1.0, "b": 10.0}, {"a": 2.0, "b": 20.0}]
     assert "bias_by_group" not in by_position(q, np.zeros(2), np.zeros(2), reward, position)[0]
+    assert "explore" not in by_position(q, np.zeros(2), np.zeros(2), reward, position)[0]
     report = {"task": "t", "agent": "rrs", "step": 1, "episodes": 1, "gamma": 0.9,
               "episode_return_mean": 2.0, "rows": rows}
     lines = format_report(report).splitlines()
     assert lines[-4:] == ["Q mean - G of each critic group:",
                           f"{'agent steps':>12} {'a':>12} {'b':>12}",
                           f"{'0':>12} {1:>12.4g} {10:>12.4g}", f"{'1-9':>12} {2:>12.4g} {20:>12.4g}"]
+
+
+def test_exploration_numbers_are_averaged_by_position():
+    from gac_dmc.critic_bias import format_report
+
+    position, reward = np.array([0, 1, 2, 0]), np.ones(4)
+    q = np.zeros((2, 4))
+    explore = {"pi_e_entropy": np.array([1.0, 2.0, 4.0, 3.0]), "beta_t": np.full(4, 5.0)}
+    rows = by_position(q, np.zeros(4), np.zeros(4), reward, position, explore=explore)
+    assert [r["explore"] for r in rows] == [{"pi_e_entropy": 2.0, "beta_t": 5.0},
+                                            {"pi_e_entropy": 3.0, "beta_t": 5.0}]
+    report = {"task": "t", "agent": "gac", "step": 9, "episodes": 2, "gamma": 0.9,
+              "episode_return_mean": 2.0, "rows": rows, "explore_step": 4}
+    assert format_report(report).splitlines()[-4:] == [
+        "exploring at these states as at the checkpoint (step 4 after warm-up):",
+        f"{'agent steps':>12} {'pi_e_entropy':>12} {'beta_t':>12}",
+        f"{'0':>12} {2:>12.4g} {5:>12.4g}", f"{'1-9':>12} {3:>12.4g} {5:>12.4g}"]
 
 
 def test_rrs_heads_are_read_without_their_reward_shift():
@@ -86,10 +105,21 @@ def test_critic_bias_of_the_newest_full_checkpoint(tiny_run, tmp_path):
     assert [r["steps"] for r in report["rows"]] == ["0", "1-9", "10-49", "50-199", "200-"]
     assert sum(r["transitions"] for r in report["rows"]) == 500  # walker: 1000 env steps
     assert sum(r["reward_share"] for r in report["rows"]) == pytest.approx(1.0)
+    with open(os.path.join(workdir, "config.json")) as f:
+        config = json.load(f)
+    assert report["explore_step"] == 1200 - config["warmup_steps"]
+    beta_t = gac.beta_t(config["agent"]["beta"], report["explore_step"],
+                        config["agent"]["epoch_env_steps"])
     for r in report["rows"]:
         assert r["bias_mean"] == pytest.approx(r["q_mean"] - r["return"])
         assert r["q_min"] <= r["q_mean"]
-    assert len(lines) == 2 + len(report["rows"]) + 1
+        assert r["explore"]["beta_t"] == beta_t
+        assert 0 <= r["explore"]["pi_e_entropy"] <= np.log(config["agent"]["num_samples"]) + 1e-6
+        assert 0 <= r["explore"]["pi_e_rank"] <= config["agent"]["num_samples"] - 1
+    assert len(lines) == 2 + 2 * (len(report["rows"]) + 1) + 1
+    assert lines[2 + len(report["rows"])] == (
+        f"exploring at these states as at the checkpoint (step {report['explore_step']} after "
+        f"warm-up):")
 
 
 @pytest.mark.slow
