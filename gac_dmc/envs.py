@@ -218,12 +218,21 @@ class ActionRepeat(Wrapper):
         return self._control_steps
 
 
+def spec_layout(observation_spec: dict[str, specs.Array]) -> dict[str, slice]:
+    """Where each named observation sits in the vector that FlattenObservation makes."""
+    layout, start = {}, 0
+    for key, spec in observation_spec.items():
+        layout[key] = slice(start, start + int(np.prod(spec.shape)))
+        start = layout[key].stop
+    return layout
+
+
 class FlattenObservation(Wrapper):
     """Concatenates the observation dict, in spec order, into one float32 vector."""
 
     def __init__(self, env):
         super().__init__(env)
-        size = sum(int(np.prod(s.shape)) for s in env.observation_spec().values())
+        size = max((s.stop for s in spec_layout(env.observation_spec()).values()), default=0)
         self._spec = specs.Array((size,), np.float32, name="observation")
 
     def observation_spec(self) -> specs.Array:
@@ -246,3 +255,9 @@ def make_env(task: str, seed: int, action_repeat: int = 2) -> Wrapper:
     domain, name = suite_task(task)
     env = _suite().load(domain, name, task_kwargs={"random": seed})
     return FlattenObservation(ActionRepeat(RescaleAction(SuiteSnapshot(env)), action_repeat))
+
+
+def observation_layout(task: str) -> dict[str, slice]:
+    """The task's named observations and where each sits in its runs' observation vectors."""
+    domain, name = suite_task(task)
+    return spec_layout(_suite().load(domain, name).observation_spec())

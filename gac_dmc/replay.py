@@ -57,7 +57,7 @@ class ReplayBuffer:
         if n_step == 1:
             return batch
         window = (idx[:, None] + np.arange(n_step)) % self.capacity
-        written_after = (self._index - 1 - idx) % self.capacity
+        written_after = self.written_after(idx)
         follows = ~self._last[window[:, :-1]]
         continues = np.concatenate([np.ones((batch_size, 1), bool), follows], 1)
         continues = np.logical_and.accumulate(continues, 1)
@@ -65,6 +65,10 @@ class ReplayBuffer:
         batch.update(reward=self._data["reward"][window], discount=self._data["discount"][window],
                      next_obs=self._data["next_obs"][window], continues=continues)
         return batch
+
+    def written_after(self, slots: np.ndarray) -> np.ndarray:
+        """How many transitions were added after each slot's (0: the newest)."""
+        return (self._index - 1 - slots) % self.capacity
 
     def _oldest_first(self) -> np.ndarray:
         """Slot indices of the held transitions in the order they were added."""

@@ -1,0 +1,153 @@
+"""What a run's exploration did over training: `python -m gac_dmc.exploration_report
+--workdir=<run>`.
+
+From the replay of a full checkpoint (the newest, or --step), per --window env steps of training:
+the executed actions' mean magnitude, their share at the bounds (|a| > 0.95), their mean change
+from one agent step to the next within an episode (uniform random actions: 2/3), the episodes'
+return and the part of it earned from agent step --from_position on, and with --observation (one
+of the task's one-number observations, such as the humanoid's head_height) its mean and 99th
+percentile from that position on. Two agents that learn from the same rewards can explore very
+differently; this shows how, before the returns part.
+Writes `<workdir>/plots/exploration_<step>.json` and prints the table.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+from absl import flags
+
+from gac_dmc.cli import run_app, run_reader_main
+from gac_dmc.workdir import RunPaths, write_json_atomic
+
+_PROG = "gac_dmc.exploration_report"
+
+_WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
+_STEP = flags.DEFINE_integer("step", None, "Full checkpoint (env step) to read; default: newest.")
+_WINDOW = flags.DEFINE_integer("window", 50_000, "Env steps of training per row.")
+_FROM = flags.DEFINE_integer(
+    "from_position", 50, "Agent step of an episode from which its late return and --observation "
+                         "count (humanoid: 50, after the fall from the upright start).")
+_OBSERVATION = flags.DEFINE_string(
+    "observation", None, "A one-number observation of the task to follow, e.g. head_height.")
+
+AT_BOUND = 0.95  # |a| above this counts as at the action bounds
+
+
+def window_rows(action: np.ndarray, reward: np.ndarray, position: np.ndarray,
+                episode_start: np.ndarray, window: np.ndarray, from_position: int,
+                observed: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """One row per window: the statistics above over its transitions ([T, A] actions, [T]
+    rewards, positions in the episode, whether each starts an episode, its window, and the
+    followed observation), each episode counted in the window where it starts."""
+    episode = np.cumsum(episode_start) - 1
+    late = position >= from_position
+    change = np.abs(np.diff(action, axis=0))  # row t - 1: from transition t - 1 to t
+    rows = []
+    for w in np.unique(window[episode_start]):
+        at = np.isin(episode, episode[episode_start & (window == w)])
+        within = at[1:] & ~episode_start[1:]  # changes inside one episode
+        episodes = int((at & episode_start).sum())
+        row = {
+            "window": int(w), "episodes": episodes,
+            "action_magnitude": float(np.abs(action[at]).mean()),
+            "at_bounds": float((np.abs(action[at]) > AT_BOUND).mean()),
+            "action_change": float(change[within].mean()) if within.any() else float("nan"),
+            "episode_return": float(reward[at].sum() / episodes),
+            "late_return": float(reward[at & late].sum() / episodes),
+        }
+        if observed is not None:
+            values = observed[at & late]
+            row["observed_mean"] = float(values.mean()) if values.size else float("nan")
+            row["observed_p99"] = float(np.percentile(values, 99)) if values.size else float("nan")
+        rows.append(row)
+    return rows
+
+
+def exploration_report(workdir: str, step: int | None, window: int, from_position: int,
+                       observation: str | None) -> tuple[dict[str, Any], str]:
+    """Reads one full checkpoint's replay; returns the report and the JSON's path."""
+    from ml_collections import ConfigDict
+
+    from gac_dmc.checkpointing import requested_steps, restore_path
+    from gac_dmc.config import complete_saved
+    from gac_dmc.envs import observation_layout
+    from gac_dmc.replay import ReplayBuffer
+
+    if not os.path.isdir(workdir):
+        raise ValueError(f"no run folder at {workdir}")
+    paths = RunPaths(os.path.abspath(workdir))
+    step = requested_steps(paths.checkpoints, step, "full")[-1]
+    tree, meta = restore_path(os.path.join(paths.checkpoints, str(step)))
+    config = ConfigDict(complete_saved(meta["config"]))
+    column = None
+    if observation is not None:
+        layout = observation_layout(config.task)
+        single = [name for name, s in layout.items() if s.stop - s.start == 1]
+        if observation not in single:
+            raise ValueError(f"--observation must be one of {config.task}'s one-number "
+                             f"observations ({', '.join(single) or 'none'}), got {observation!r}")
+        column = layout[observation].start
+    replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
+    replay.load_state(tree["replay"])
+    episodes = replay.recent_episodes(len(replay))
+    if not episodes:
+        raise ValueError(f"the replay at step {step} holds no complete episode yet")
+    slots = np.concatenate(episodes)
+    data = {k: np.asarray(v) for k, v in tree["replay"]["data"].items()}
+    # The newest transition's action took the run to `step`.
+    env_steps = step - config.action_repeat * (replay.written_after(slots) + 1)
+    position = np.concatenate([np.arange(len(e)) for e in episodes])
+    rows = window_rows(data["action"][slots], data["reward"][slots].astype(np.float64), position,
+                       position == 0, env_steps // window, from_position,
+                       None if column is None else data["obs"][slots, column])
+    report = {"task": config.task, "agent": config.agent.name, "step": step, "window": window,
+              "warmup_steps": config.warmup_steps, "from_position": from_position,
+              "observation": observation, "rows": rows}
+    path = os.path.join(paths.root, "plots", f"exploration_{step}.json")
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    write_json_atomic(path, report)
+    return report, path
+
+
+def format_report(report: dict[str, Any]) -> str:
+    """The report as a text table, one row per window of env steps."""
+    window, late = report["window"], f"from step {report['from_position']}"
+    observation = report["observation"]
+    lines = [f"{report['task']} {report['agent']} at {report['step']} env steps: "
+             f"{sum(r['episodes'] for r in report['rows'])} complete training episodes in the "
+             f"replay (warm-up: the first {report['warmup_steps']} env steps)",
+             f"{'env steps':>13} {'episodes':>8} {'|a|':>6} {'at bounds':>9} {'change':>7} "
+             f"{'return':>9} {late:>13}"
+             + (f" {observation + ' ' + late:>26} {'p99':>6}" if observation else "")]
+    for r in report["rows"]:
+        span = f"{_steps(r['window'] * window)}-{_steps((r['window'] + 1) * window)}"
+        line = (f"{span:>13} {r['episodes']:>8} {r['action_magnitude']:>6.3f} "
+                f"{100 * r['at_bounds']:>8.1f}% {r['action_change']:>7.3f} "
+                f"{r['episode_return']:>9.4g} {r['late_return']:>13.4g}")
+        if observation:
+            line += f" {r['observed_mean']:>26.3g} {r['observed_p99']:>6.3g}"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def _steps(n: int) -> str:
+    return f"{n // 1000}k" if n and n % 1000 == 0 else str(n)
+
+
+def _report() -> list[str]:
+    if not _WORKDIR.value:
+        raise ValueError("pass --workdir=<run folder>")
+    if _WINDOW.value < 1:
+        raise ValueError(f"--window must be at least 1 env step, got {_WINDOW.value}")
+    if _FROM.value < 0:
+        raise ValueError(f"--from_position must be at least 0, got {_FROM.value}")
+    report, path = exploration_report(_WORKDIR.value, _STEP.value, _WINDOW.value, _FROM.value,
+                                      _OBSERVATION.value)
+    return [format_report(report), path]
+
+
+if __name__ == "__main__":
+    run_app(run_reader_main(_PROG, _report), _PROG)
