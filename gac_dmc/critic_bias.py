@@ -10,9 +10,10 @@ the reward is, and where in an episode the reward comes at all. Where the critic
 things (RRS's heads, one per reward shift) each group's Q mean - G is shown too, each bootstrapped
 with its own mean. Rewards only: a soft critic's
 entropy bonus (alpha times the policy's entropy per step) is in Q and not in the return.
-Where the agent's exploration reports numbers (GAC's pi_E: its weight entropy and the chosen
-candidate's rank), their means are shown by position too, for exploring at those states as the agent
-would at the checkpoint's step: is pi_E greedy where the reward is?
+Where the agent's exploration reports numbers (GAC's pi_E: its weight entropy, the chosen
+candidate's rank and beta_t; OAC: the length of its optimistic shift), their means are shown by
+position too, for exploring at those states as the agent would at the checkpoint's step: is pi_E
+greedy where the reward is?
 Writes `<workdir>/plots/critic_bias_<step>.json` and prints the table.
 """
 
@@ -25,7 +26,7 @@ import numpy as np
 from absl import flags
 
 from gac_dmc.cli import run_app, run_reader_main
-from gac_dmc.workdir import RunPaths, write_json_atomic
+from gac_dmc.workdir import write_json_atomic
 
 _PROG = "gac_dmc.critic_bias"
 
@@ -86,29 +87,17 @@ def by_position(q: np.ndarray, returns: np.ndarray, returns_min: np.ndarray, rew
 def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str, Any], str]:
     """Reads one full checkpoint and compares; returns the report and the JSON's path."""
     import torch
-    from ml_collections import ConfigDict
 
     from gac_dmc.agents import make_agent
-    from gac_dmc.checkpointing import requested_steps, restore_path
-    from gac_dmc.config import complete_saved
-    from gac_dmc.replay import ReplayBuffer
+    from gac_dmc.policy import load_full
 
-    if not os.path.isdir(workdir):
-        raise ValueError(f"no run folder at {workdir}")
-    paths = RunPaths(os.path.abspath(workdir))
-    step = requested_steps(paths.checkpoints, step, "full")[-1]
-    tree, meta = restore_path(os.path.join(paths.checkpoints, str(step)))
-    config = ConfigDict(complete_saved(meta["config"]))
-    agent = make_agent(config.agent, meta["obs_dim"], meta["act_dim"], device="cpu", seed=0)
-    agent.load_state(tree["agent"])  # all of it: GAC's pi_E may wait for a reward (pi_e_from)
-    replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
-    replay.load_state(tree["replay"])
-    chosen = replay.recent_episodes(episodes + 1)
-    if "last" not in tree["replay"] and not tree["loop"].get("needs_reset", True):
-        chosen = chosen[:-1]  # saved before episode ends were stored: the newest is unfinished
-    chosen = chosen[-episodes:]
-    if not chosen:
-        raise ValueError(f"the replay at step {step} holds no complete episode yet")
+    full = load_full(workdir, step)
+    step, tree, config = full.step, full.tree, full.config
+    agent = make_agent(config.agent, full.meta["obs_dim"], full.meta["act_dim"], device="cpu",
+                       seed=0)
+    agent.load_policy_state(tree["agent"])
+    agent.load_exploration_state(tree["agent"])
+    chosen = full.episodes[-episodes:]
     data = {k: np.asarray(v) for k, v in tree["replay"]["data"].items()}
 
     def task_q(obs: torch.Tensor, action: torch.Tensor) -> np.ndarray:
@@ -158,7 +147,7 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
         report["explore_step"] = explore_step
     if "log_alpha" in tree["agent"]:
         report["alpha"] = float(np.exp(np.asarray(tree["agent"]["log_alpha"])))
-    path = os.path.join(paths.root, "plots", f"critic_bias_{step}.json")
+    path = os.path.join(os.path.abspath(workdir), "plots", f"critic_bias_{step}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_json_atomic(path, report)
     return report, path

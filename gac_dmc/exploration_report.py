@@ -7,7 +7,7 @@ from one agent step to the next within an episode (uniform random actions: 2/3),
 return and the part of it earned from agent step --from_position on, and with --observation (one
 of the task's one-number observations, such as the humanoid's head_height) its mean and 99th
 percentile from that position on. Two agents that learn from the same rewards can explore very
-differently; this shows how, before the returns part.
+differently; this shows how, before their returns tell them apart.
 Writes `<workdir>/plots/exploration_<step>.json` and prints the table.
 """
 
@@ -20,7 +20,7 @@ import numpy as np
 from absl import flags
 
 from gac_dmc.cli import run_app, run_reader_main
-from gac_dmc.workdir import RunPaths, write_json_atomic
+from gac_dmc.workdir import write_json_atomic
 
 _PROG = "gac_dmc.exploration_report"
 
@@ -33,80 +33,38 @@ _FROM = flags.DEFINE_integer(
 _OBSERVATION = flags.DEFINE_string(
     "observation", None, "A one-number observation of the task to follow, e.g. head_height.")
 
-AT_BOUND = 0.95  # |a| above this counts as at the action bounds
-
-
-def window_rows(action: np.ndarray, reward: np.ndarray, position: np.ndarray,
-                episode_start: np.ndarray, window: np.ndarray, from_position: int,
-                observed: np.ndarray | None = None) -> list[dict[str, Any]]:
-    """One row per window: the statistics above over its transitions ([T, A] actions, [T]
-    rewards, positions in the episode, whether each starts an episode, its window, and the
-    followed observation), each episode counted in the window where it starts."""
-    episode = np.cumsum(episode_start) - 1
-    late = position >= from_position
-    change = np.abs(np.diff(action, axis=0))  # row t - 1: from transition t - 1 to t
-    rows = []
-    for w in np.unique(window[episode_start]):
-        at = np.isin(episode, episode[episode_start & (window == w)])
-        within = at[1:] & ~episode_start[1:]  # changes inside one episode
-        episodes = int((at & episode_start).sum())
-        row = {
-            "window": int(w), "episodes": episodes,
-            "action_magnitude": float(np.abs(action[at]).mean()),
-            "at_bounds": float((np.abs(action[at]) > AT_BOUND).mean()),
-            "action_change": float(change[within].mean()) if within.any() else float("nan"),
-            "episode_return": float(reward[at].sum() / episodes),
-            "late_return": float(reward[at & late].sum() / episodes),
-        }
-        if observed is not None:
-            values = observed[at & late]
-            row["observed_mean"] = float(values.mean()) if values.size else float("nan")
-            row["observed_p99"] = float(np.percentile(values, 99)) if values.size else float("nan")
-        rows.append(row)
-    return rows
-
-
 def exploration_report(workdir: str, step: int | None, window: int, from_position: int,
                        observation: str | None) -> tuple[dict[str, Any], str]:
     """Reads one full checkpoint's replay; returns the report and the JSON's path."""
-    from ml_collections import ConfigDict
-
-    from gac_dmc.checkpointing import requested_steps, restore_path
-    from gac_dmc.config import complete_saved
     from gac_dmc.envs import observation_layout
-    from gac_dmc.replay import ReplayBuffer
+    from gac_dmc.policy import load_full
+    from gac_dmc.stats import window_rows
 
-    if not os.path.isdir(workdir):
-        raise ValueError(f"no run folder at {workdir}")
-    paths = RunPaths(os.path.abspath(workdir))
-    step = requested_steps(paths.checkpoints, step, "full")[-1]
-    tree, meta = restore_path(os.path.join(paths.checkpoints, str(step)))
-    config = ConfigDict(complete_saved(meta["config"]))
+    full = load_full(workdir, step)
+    config, data = full.config, full.tree["replay"]["data"]
     column = None
     if observation is not None:
         layout = observation_layout(config.task)
+        size = max(s.stop for s in layout.values())
+        if size != full.meta["obs_dim"]:
+            raise ValueError(f"{config.task}'s observations make {size} numbers with this "
+                             f"dm_control and {full.meta['obs_dim']} in the run; read it with "
+                             "the dm_control that wrote it")
         single = [name for name, s in layout.items() if s.stop - s.start == 1]
         if observation not in single:
             raise ValueError(f"--observation must be one of {config.task}'s one-number "
                              f"observations ({', '.join(single) or 'none'}), got {observation!r}")
         column = layout[observation].start
-    replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
-    replay.load_state(tree["replay"])
-    episodes = replay.recent_episodes(len(replay))
-    if not episodes:
-        raise ValueError(f"the replay at step {step} holds no complete episode yet")
-    slots = np.concatenate(episodes)
-    data = {k: np.asarray(v) for k, v in tree["replay"]["data"].items()}
-    # The newest transition's action took the run to `step`.
-    env_steps = step - config.action_repeat * (replay.written_after(slots) + 1)
-    position = np.concatenate([np.arange(len(e)) for e in episodes])
-    rows = window_rows(data["action"][slots], data["reward"][slots].astype(np.float64), position,
-                       position == 0, env_steps // window, from_position,
-                       None if column is None else data["obs"][slots, column])
-    report = {"task": config.task, "agent": config.agent.name, "step": step, "window": window,
-              "warmup_steps": config.warmup_steps, "from_position": from_position,
-              "observation": observation, "rows": rows}
-    path = os.path.join(paths.root, "plots", f"exploration_{step}.json")
+    slots = np.concatenate(full.episodes)
+    position = np.concatenate([np.arange(len(e)) for e in full.episodes])
+    rows = window_rows(np.asarray(data["action"])[slots],
+                       np.asarray(data["reward"])[slots].astype(np.float64), position,
+                       position == 0, full.acted_at(slots) // window, from_position,
+                       None if column is None else np.asarray(data["obs"])[slots, column])
+    report = {"task": config.task, "agent": config.agent.name, "step": full.step,
+              "window": window, "warmup_steps": config.warmup_steps,
+              "from_position": from_position, "observation": observation, "rows": rows}
+    path = os.path.join(os.path.abspath(workdir), "plots", f"exploration_{full.step}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_json_atomic(path, report)
     return report, path
@@ -125,12 +83,17 @@ def format_report(report: dict[str, Any]) -> str:
     for r in report["rows"]:
         span = f"{_steps(r['window'] * window)}-{_steps((r['window'] + 1) * window)}"
         line = (f"{span:>13} {r['episodes']:>8} {r['action_magnitude']:>6.3f} "
-                f"{100 * r['at_bounds']:>8.1f}% {r['action_change']:>7.3f} "
+                f"{100 * r['at_bounds']:>8.1f}% {_cell(r['action_change'], 7, '.3f')} "
                 f"{r['episode_return']:>9.4g} {r['late_return']:>13.4g}")
         if observation:
-            line += f" {r['observed_mean']:>26.3g} {r['observed_p99']:>6.3g}"
+            line += (f" {_cell(r['observed_mean'], 26, '.3g')}"
+                     f" {_cell(r['observed_p99'], 6, '.3g')}")
         lines.append(line)
     return "\n".join(lines)
+
+
+def _cell(value: float | None, width: int, spec: str) -> str:
+    return f"{'-' if value is None else format(value, spec):>{width}}"
 
 
 def _steps(n: int) -> str:

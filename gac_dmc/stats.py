@@ -1,5 +1,5 @@
-"""Statistics with numpy only: means across runs with bootstrap confidence intervals, and how far
-critics agree across actions."""
+"""Statistics with numpy only: means across runs with bootstrap confidence intervals, how far
+critics agree across actions, and what a run's executed actions did window by window."""
 
 from __future__ import annotations
 
@@ -52,3 +52,43 @@ def pair_means(matrix: np.ndarray, groups: list[str]) -> tuple[float, float]:
     within, across = matrix[same & distinct], matrix[~same]
     return (float(within.mean()) if within.size else float("nan"),
             float(across.mean()) if across.size else float("nan"))
+
+
+AT_BOUND = 0.95  # |a| above this counts as at the action bounds
+
+
+def _mean(values: np.ndarray) -> float | None:
+    return float(values.mean()) if values.size else None  # None: JSON's null, printed as "-"
+
+
+def window_rows(action: np.ndarray, reward: np.ndarray, position: np.ndarray,
+                episode_start: np.ndarray, window: np.ndarray, from_position: int,
+                observed: np.ndarray | None = None) -> list[dict[str, Any]]:
+    """One row per window of training, from its transitions ([T, A] actions; [T] rewards,
+    positions in the episode, episode starts, windows and the followed observation), each
+    episode counted in the window where it starts: the actions' mean |a|, share at the bounds
+    and mean change between an episode's consecutive agent steps, the return per episode and
+    its part from `from_position` on, the observation's mean and 99th percentile from there
+    (None where no step is that late)."""
+    episode = np.cumsum(episode_start) - 1
+    late = position >= from_position
+    change = np.abs(np.diff(action, axis=0))  # row t - 1: from transition t - 1 to t
+    rows = []
+    for w in np.unique(window[episode_start]):
+        at = np.isin(episode, episode[episode_start & (window == w)])
+        within = at[1:] & ~episode_start[1:]  # changes inside one episode
+        episodes = int((at & episode_start).sum())
+        row = {
+            "window": int(w), "episodes": episodes,
+            "action_magnitude": float(np.abs(action[at]).mean()),
+            "at_bounds": float((np.abs(action[at]) > AT_BOUND).mean()),
+            "action_change": _mean(change[within]),
+            "episode_return": float(reward[at].sum() / episodes),
+            "late_return": float(reward[at & late].sum() / episodes),
+        }
+        if observed is not None:
+            values = observed[at & late]
+            row["observed_mean"] = _mean(values)
+            row["observed_p99"] = float(np.percentile(values, 99)) if values.size else None
+        rows.append(row)
+    return rows

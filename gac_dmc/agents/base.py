@@ -185,8 +185,13 @@ class ActorCritic:
             "generator": torch_state.generator_to_numpy(self.generator),
         }
 
+    def load_exploration_state(self, state: dict[str, Any]) -> None:
+        """What acting in training needs of a full state beyond the policy (none here), so that
+        tools that read a run explore as it did."""
+
     def load_state(self, state: dict[str, Any]) -> None:
         self.load_policy_state(state)
+        self.load_exploration_state(state)
         torch_state.module_from_numpy(self.critic_target, state["critic_target"])
         torch_state.optimizer_from_numpy(self.actor_opt, state["actor_opt"])
         torch_state.optimizer_from_numpy(self.critic_opt, state["critic_opt"])

@@ -105,7 +105,6 @@ class GAC(SAC):
             return super().state()
         return {**super().state(), "rewarded": self.rewarded, "pi_e_start": self.pi_e_start}
 
-    def load_state(self, state: dict[str, Any]) -> None:
-        super().load_state(state)
+    def load_exploration_state(self, state: dict[str, Any]) -> None:
         if self.pi_e_from == "reward":
             self.rewarded, self.pi_e_start = bool(state["rewarded"]), int(state["pi_e_start"])
