@@ -33,6 +33,7 @@ _FROM = flags.DEFINE_integer(
 _OBSERVATION = flags.DEFINE_string(
     "observation", None, "A one-number observation of the task to follow, e.g. head_height.")
 
+
 def exploration_report(workdir: str, step: int | None, window: int, from_position: int,
                        observation: str | None) -> tuple[dict[str, Any], str]:
     """Reads one full checkpoint's replay; returns the report and the JSON's path."""

@@ -35,6 +35,8 @@ def load_policy(path: str):
 
 
 class FullCheckpoint(NamedTuple):
+    """A full checkpoint opened for reading what training saw."""
+
     step: int
     tree: dict[str, Any]
     meta: dict[str, Any]
