@@ -326,6 +326,19 @@ def complete_saved(saved: dict) -> dict:
     return merge(json.loads(base_config(saved["task"]).to_json()), upgrade_saved(saved))
 
 
+def saved_config(saved: dict) -> ml_collections.ConfigDict:
+    """A saved config.json as the ConfigDict of today's gac_dmc (complete_saved's), its tuples
+    (lists in JSON) tuples again, so that it validates as the run's config did."""
+
+    def restore(defaults: dict, values: dict) -> dict:
+        return {k: restore(defaults[k], v) if isinstance(v, dict) and k in defaults
+                else tuple(v) if isinstance(v, list) and isinstance(defaults.get(k), tuple)
+                else v for k, v in values.items()}
+
+    completed = complete_saved(saved)
+    return ml_collections.ConfigDict(restore(base_config(completed["task"]), completed))
+
+
 def config_to_dict(config: ml_collections.ConfigDict) -> dict[str, Any]:
     """The config as plain JSON values (tuples become lists), as stored in config.json."""
     return json.loads(config.to_json())

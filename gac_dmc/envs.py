@@ -261,3 +261,18 @@ def observation_layout(task: str) -> dict[str, slice]:
     """The task's named observations and where each sits in its runs' observation vectors."""
     domain, name = suite_task(task)
     return spec_layout(_suite().load(domain, name).observation_spec())
+
+
+def observation_column(task: str, obs_dim: int, name: str) -> int:
+    """Where the task's one-number observation `name` sits in a run's observation vectors, checked
+    against the run's `obs_dim`."""
+    layout = observation_layout(task)
+    size = max(s.stop for s in layout.values())
+    if size != obs_dim:
+        raise ValueError(f"{task}'s observations make {size} numbers with this dm_control and "
+                         f"{obs_dim} in the run; read it with the dm_control that wrote it")
+    single = [key for key, s in layout.items() if s.stop - s.start == 1]
+    if name not in single:
+        raise ValueError(f"--observation must be one of {task}'s one-number observations "
+                         f"({', '.join(single) or 'none'}), got {name!r}")
+    return layout[name].start

@@ -37,25 +37,14 @@ _OBSERVATION = flags.DEFINE_string(
 def exploration_report(workdir: str, step: int | None, window: int, from_position: int,
                        observation: str | None) -> tuple[dict[str, Any], str]:
     """Reads one full checkpoint's replay; returns the report and the JSON's path."""
-    from gac_dmc.envs import observation_layout
+    from gac_dmc.envs import observation_column
     from gac_dmc.policy import load_full
     from gac_dmc.stats import window_rows
 
     full = load_full(workdir, step)
     config, data = full.config, full.tree["replay"]["data"]
-    column = None
-    if observation is not None:
-        layout = observation_layout(config.task)
-        size = max(s.stop for s in layout.values())
-        if size != full.meta["obs_dim"]:
-            raise ValueError(f"{config.task}'s observations make {size} numbers with this "
-                             f"dm_control and {full.meta['obs_dim']} in the run; read it with "
-                             "the dm_control that wrote it")
-        single = [name for name, s in layout.items() if s.stop - s.start == 1]
-        if observation not in single:
-            raise ValueError(f"--observation must be one of {config.task}'s one-number "
-                             f"observations ({', '.join(single) or 'none'}), got {observation!r}")
-        column = layout[observation].start
+    column = (None if observation is None
+              else observation_column(config.task, full.meta["obs_dim"], observation))
     slots = np.concatenate(full.episodes)
     position = np.concatenate([np.arange(len(e)) for e in full.episodes])
     rows = window_rows(np.asarray(data["action"])[slots],
@@ -73,28 +62,16 @@ def exploration_report(workdir: str, step: int | None, window: int, from_positio
 
 def format_report(report: dict[str, Any]) -> str:
     """The report as a text table, one row per window of env steps."""
-    window, late = report["window"], f"from step {report['from_position']}"
-    observation = report["observation"]
-    lines = [f"{report['task']} {report['agent']} at {report['step']} env steps: "
+    from gac_dmc.stats import window_table
+
+    window = report["window"]
+    title = (f"{report['task']} {report['agent']} at {report['step']} env steps: "
              f"{sum(r['episodes'] for r in report['rows'])} complete training episodes in the "
-             f"replay (warm-up: the first {report['warmup_steps']} env steps)",
-             f"{'env steps':>13} {'episodes':>8} {'|a|':>6} {'at bounds':>9} {'change':>7} "
-             f"{'return':>9} {late:>13}"
-             + (f" {observation + ' ' + late:>26} {'p99':>6}" if observation else "")]
-    for r in report["rows"]:
-        span = f"{_steps(r['window'] * window)}-{_steps((r['window'] + 1) * window)}"
-        line = (f"{span:>13} {r['episodes']:>8} {r['action_magnitude']:>6.3f} "
-                f"{100 * r['at_bounds']:>8.1f}% {_cell(r['action_change'], 7, '.3f')} "
-                f"{r['episode_return']:>9.4g} {r['late_return']:>13.4g}")
-        if observation:
-            line += (f" {_cell(r['observed_mean'], 26, '.3g')}"
-                     f" {_cell(r['observed_p99'], 6, '.3g')}")
-        lines.append(line)
-    return "\n".join(lines)
-
-
-def _cell(value: float | None, width: int, spec: str) -> str:
-    return f"{'-' if value is None else format(value, spec):>{width}}"
+             f"replay (warm-up: the first {report['warmup_steps']} env steps)")
+    spans = [f"{_steps(r['window'] * window)}-{_steps((r['window'] + 1) * window)}"
+             for r in report["rows"]]
+    return "\n".join([title, window_table("env steps", spans, report["rows"],
+                                          report["from_position"], report["observation"])])
 
 
 def _steps(n: int) -> str:

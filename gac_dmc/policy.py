@@ -14,23 +14,44 @@ import numpy as np
 EVAL_SEED_BASE = 1_000_000
 
 
-def load_policy(path: str):
-    """The agent saved in a policy checkpoint folder, ready for act(obs, "eval"), and its metadata."""
-    from ml_collections import ConfigDict
-
-    from gac_dmc.agents import AGENTS, make_agent
+def load_policy(path: str, agent_overrides: dict[str, Any] | None = None, seed: int = 0):
+    """The agent saved in a policy checkpoint folder, ready for act(obs, "eval"), and its metadata;
+    `agent_overrides` (config.agent fields) change how it acts, validated as a config would be."""
+    from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, make_agent
     from gac_dmc.checkpointing import IncompatibleCheckpoint, restore_path
-    from gac_dmc.config import complete_saved
+    from gac_dmc.config import base_config, saved_config, validate
 
     tree, meta = restore_path(path)
     try:  # fields added since the checkpoint was written hold what it used: their defaults
-        agent_config = ConfigDict(complete_saved(meta["config"])["agent"])
-        if agent_config.name not in AGENTS:
-            raise ValueError(f"unknown agent {agent_config.name!r}")
-        agent = make_agent(agent_config, meta["obs_dim"], meta["act_dim"], device="cpu", seed=0)
-        agent.load_policy_state(tree)
+        config = saved_config(meta["config"])
+        if config.agent.name not in AGENTS:
+            raise ValueError(f"unknown agent {config.agent.name!r}")
     except (KeyError, TypeError, ValueError) as e:
         raise IncompatibleCheckpoint(f"{path} does not fit this gac_dmc's agents: {e}") from None
+    for field, value in (agent_overrides or {}).items():
+        if field not in config.agent:
+            raise ValueError(f"config.agent has no field {field!r}; see gac_dmc/config.py")
+        try:
+            config.agent[field] = value
+        except TypeError:
+            raise ValueError(f"config.agent.{field} takes a {type(config.agent[field]).__name__}"
+                             f", got {value!r}") from None
+    if agent_overrides and config.agent.name in AGENTS:
+        # Another agent (name=...) does not read the run's settings of its own agent's fields.
+        keep = (*TRAINER_FIELDS, *FIELDS[config.agent.name], *agent_overrides)
+        defaults = base_config(config.task).agent
+        for field in config.agent:
+            if field not in keep:
+                config.agent[field] = defaults[field]
+    if agent_overrides:
+        validate(config)
+    try:
+        agent = make_agent(config.agent, meta["obs_dim"], meta["act_dim"], device="cpu",
+                           seed=seed)
+        agent.load_policy_state(tree)
+    except (KeyError, TypeError, ValueError) as e:
+        what = "the agent as changed" if agent_overrides else "this gac_dmc's agents"
+        raise IncompatibleCheckpoint(f"{path} does not fit {what}: {e}") from None
     return agent, meta
 
 
@@ -53,10 +74,8 @@ class FullCheckpoint(NamedTuple):
 def load_full(workdir: str, step: int | None) -> FullCheckpoint:
     """A run's newest full checkpoint (or `step`'s) with what training saw: its replay and the
     complete episodes in it."""
-    from ml_collections import ConfigDict
-
     from gac_dmc.checkpointing import requested_steps, restore_path
-    from gac_dmc.config import complete_saved
+    from gac_dmc.config import saved_config
     from gac_dmc.replay import ReplayBuffer
     from gac_dmc.workdir import RunPaths
 
@@ -65,7 +84,7 @@ def load_full(workdir: str, step: int | None) -> FullCheckpoint:
     checkpoints = RunPaths(os.path.abspath(workdir)).checkpoints
     step = requested_steps(checkpoints, step, "full")[-1]
     tree, meta = restore_path(os.path.join(checkpoints, str(step)))
-    config = ConfigDict(complete_saved(meta["config"]))
+    config = saved_config(meta["config"])
     replay = ReplayBuffer(config.replay_capacity, meta["obs_dim"], meta["act_dim"], seed=0)
     replay.load_state(tree["replay"])
     episodes = replay.recent_episodes(len(replay))

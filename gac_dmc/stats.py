@@ -92,3 +92,30 @@ def window_rows(action: np.ndarray, reward: np.ndarray, position: np.ndarray,
             row["observed_p99"] = float(np.percentile(values, 99)) if values.size else None
         rows.append(row)
     return rows
+
+
+def window_table(label: str, labels: list[str], rows: list[dict[str, Any]], from_position: int,
+                 observation: str | None) -> str:
+    """window_rows' rows as a text table, each under its label; where rows hold the means of
+    what the exploration reported ("explore"), those too ("-" where a row has none)."""
+    late = f"from step {from_position}"
+    explored = list(dict.fromkeys(name for r in rows for name in r.get("explore", {})))
+    width = max([len(label), *map(len, labels)])
+    lines = [f"{label:>{width}} {'episodes':>8} {'|a|':>6} {'at bounds':>9} {'change':>7} "
+             f"{'return':>9} {late:>13}"
+             + (f" {observation + ' ' + late:>26} {'p99':>6}" if observation else "")
+             + "".join(f" {name:>12}" for name in explored)]
+    for name, r in zip(labels, rows):
+        line = (f"{name:>{width}} {r['episodes']:>8} {r['action_magnitude']:>6.3f} "
+                f"{100 * r['at_bounds']:>8.1f}% {_cell(r['action_change'], 7, '.3f')} "
+                f"{r['episode_return']:>9.4g} {r['late_return']:>13.4g}")
+        if observation:
+            line += (f" {_cell(r['observed_mean'], 26, '.3g')}"
+                     f" {_cell(r['observed_p99'], 6, '.3g')}")
+        lines.append(line + "".join(f" {_cell(r.get('explore', {}).get(n), 12, '.4g')}"
+                                    for n in explored))
+    return "\n".join(lines)
+
+
+def _cell(value: float | None, width: int, spec: str) -> str:
+    return f"{'-' if value is None else format(value, spec):>{width}}"
