@@ -330,7 +330,7 @@ def saved_config(saved: dict) -> ml_collections.ConfigDict:
     """A saved config.json as the ConfigDict of today's gac_dmc (complete_saved's), its tuples
     (lists in JSON) tuples again, so that it validates as the run's config did."""
 
-    def restore(defaults: dict, values: dict) -> dict:
+    def restore(defaults: ml_collections.ConfigDict, values: dict) -> dict:
         return {k: restore(defaults[k], v) if isinstance(v, dict) and k in defaults
                 else tuple(v) if isinstance(v, list) and isinstance(defaults.get(k), tuple)
                 else v for k, v in values.items()}
