@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 from typing import Any
 
@@ -327,16 +328,69 @@ def complete_saved(saved: dict) -> dict:
 
 
 def saved_config(saved: dict) -> ml_collections.ConfigDict:
-    """A saved config.json as the ConfigDict of today's gac_dmc (complete_saved's), its tuples
-    (lists in JSON) tuples again, so that it validates as the run's config did."""
-
-    def restore(defaults: ml_collections.ConfigDict, values: dict) -> dict:
-        return {k: restore(defaults[k], v) if isinstance(v, dict) and k in defaults
-                else tuple(v) if isinstance(v, list) and isinstance(defaults.get(k), tuple)
-                else v for k, v in values.items()}
-
+    """A saved config.json as a ConfigDict of today's gac_dmc, typed as base_config's fields (its
+    lists tuples again), so that it validates and takes overrides as the run's config did."""
     completed = complete_saved(saved)
-    return ml_collections.ConfigDict(restore(base_config(completed["task"]), completed))
+    config = base_config(completed["task"])
+
+    def fill(target: ml_collections.ConfigDict, values: dict, prefix: str) -> None:
+        for key, value in values.items():
+            if isinstance(value, dict) and isinstance(target.get(key), ml_collections.ConfigDict):
+                fill(target[key], value, f"{prefix}{key}.")
+                continue
+            if isinstance(value, list) and isinstance(target.get(key), tuple):
+                value = tuple(value)
+            try:
+                target[key] = value
+            except TypeError:
+                raise ConfigError(f"the saved config's {prefix}{key}={value!r} is not "
+                                  f"{_a(target.get_type(key))}, as this gac_dmc reads it"
+                                  ) from None
+
+    fill(config, completed, "config.")
+    return config
+
+
+def _a(kind: type) -> str:
+    return f"{'an' if kind.__name__[0] in 'aeiou' else 'a'} {kind.__name__}"
+
+
+# What a saved policy fixes: the networks' shapes and their input normalisation.
+POLICY_FIELDS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
+                 "actor_width", "normalize_obs")
+
+
+def with_agent_overrides(config: ml_collections.ConfigDict, overrides: dict[str, Any]
+                         ) -> ml_collections.ConfigDict:
+    """A copy of a run's config whose agent acts with `overrides` (config.agent fields), checked
+    as a config file's values are; another `name` drops the run's settings of the fields that
+    agent does not read, which were its own agent's."""
+    config = ml_collections.ConfigDict(config)  # a deep copy, typed fields kept
+    defaults = base_config(config.task).agent
+    for field, value in overrides.items():
+        if field not in defaults:
+            raise ConfigError(f"config.agent has no field {field!r}; see gac_dmc/config.py")
+        if field in POLICY_FIELDS:
+            raise ConfigError(f"config.agent.{field} is fixed by the run's saved networks")
+        kind = config.agent.get_type(field)
+        if (defaults[field] is not None if value is None else
+                isinstance(value, bool) != (kind is bool)
+                or isinstance(value, float) and not math.isfinite(value)):
+            none = " or none" if defaults[field] is None else ""
+            raise ConfigError(f"config.agent.{field} takes "
+                              f"{'a finite float' if kind is float else _a(kind)}{none}, "
+                              f"got {value!r}")
+        try:
+            config.agent[field] = value
+        except TypeError:
+            raise ConfigError(f"config.agent.{field} takes {_a(kind)}, got {value!r}") from None
+    if config.agent.name in AGENTS:
+        keep = (*TRAINER_FIELDS, *FIELDS[config.agent.name], *overrides)
+        for field in config.agent:
+            if field not in keep and field in defaults:
+                config.agent[field] = defaults[field]
+    validate(config)
+    return config
 
 
 def config_to_dict(config: ml_collections.ConfigDict) -> dict[str, Any]:

@@ -276,3 +276,11 @@ def observation_column(task: str, obs_dim: int, name: str) -> int:
         raise ValueError(f"--observation must be one of {task}'s one-number observations "
                          f"({', '.join(single) or 'none'}), got {name!r}")
     return layout[name].start
+
+
+def check_observation_size(env: Wrapper, task: str, obs_dim: int, where: str) -> None:
+    """Refuses, in one line, an environment whose observations do not fit a checkpoint's
+    networks (the task of another dm_control)."""
+    size = env.observation_spec().shape[0]
+    if size != obs_dim:
+        raise ValueError(f"{where} expects {obs_dim} observations, {task} gives {size}")

@@ -125,7 +125,7 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
     """Scores one checkpoint: a row of return statistics, and the first episode as mp4."""
     import numpy as np
 
-    from gac_dmc.envs import make_env
+    from gac_dmc.envs import check_observation_size, make_env
     from gac_dmc.video import Mp4Writer, set_render_quality
 
     start = time.time()
@@ -134,9 +134,7 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
     returns, lengths, video_frames = [], [], None
     for episode in range(_NUM_EPISODES.value):
         env = make_env(config["task"], EVAL_SEED_BASE + episode, config["action_repeat"])
-        if env.observation_spec().shape[0] != meta["obs_dim"]:
-            raise ValueError(f"{path} expects {meta['obs_dim']} observations, {config['task']} "
-                             f"gives {env.observation_spec().shape[0]}")
+        check_observation_size(env, config["task"], meta["obs_dim"], path)
         video = None
         with _CtrlC.deferred():
             try:

@@ -5,8 +5,10 @@ the same networks: `python -m gac_dmc.exploration_rollout --workdir=<run> --step
 Plays --episodes fresh training-mode episodes per --explore_with with one policy checkpoint's
 actor and critics: acting as the run does in training at the checkpoint's step (GAC: pi_E with
 that step's beta_t), or with fields of config.agent changed as a config file takes them
-(`name=sac`: samples of the actor's own Gaussian; `sample_range=2`: pi_E's box narrowed).
-Nothing learns, so the rows tell what the exploration does apart from what the networks know.
+(`name=sac`: samples of the actor's own Gaussian; `sample_range=2`: pi_E's box narrowed; fields
+only training reads, such as learning rates, change nothing here). Nothing learns, the
+observation statistics included, so the rows tell what the exploration does apart from what the
+networks know.
 Every row plays the same episodes (the evaluation episodes' task seeds) from the same --seed.
 Per row, the columns of gac_dmc.exploration_report: the actions' |a|, share at the bounds and
 step-to-step change, the return and its part from --from_position on, --observation's mean and
@@ -44,8 +46,8 @@ _OBSERVATION = flags.DEFINE_string(
 
 
 def parse_explore_with(text: str) -> dict[str, Any]:
-    """`as_run` or field=value[,field=value] as config.agent overrides, values typed as in a
-    config file (true/false, none, numbers, else strings)."""
+    """`as_run` or field=value[,field=value] as config.agent overrides of scalar fields: true,
+    false and none (in any case), numbers, else strings."""
     if text == AS_RUN:
         return {}
     overrides = {}
@@ -72,7 +74,7 @@ def _typed(value: str) -> Any:
     return value
 
 
-def rollout(env, agent, explore_step: int, column: int | None
+def rollout(env: Any, agent: Any, explore_step: int, column: int | None
             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[dict[str, float]]]:
     """One training-mode episode: its actions [T, A], rewards [T], the followed observation at
     each action ([T]) and what each action's exploration reported."""
@@ -95,7 +97,7 @@ def exploration_rollout(workdir: str, step: int | None, explore_with: list[str],
                         ) -> tuple[dict[str, Any], str]:
     """Plays the episodes of every behaviour; returns the report and the JSON's path."""
     from gac_dmc.checkpointing import requested_steps
-    from gac_dmc.envs import make_env, observation_column
+    from gac_dmc.envs import check_observation_size, make_env, observation_column
     from gac_dmc.policy import EVAL_SEED_BASE, load_policy
     from gac_dmc.stats import window_rows
     from gac_dmc.workdir import RunPaths
@@ -107,13 +109,19 @@ def exploration_rollout(workdir: str, step: int | None, explore_with: list[str],
     behaviours = [parse_explore_with(text) for text in explore_with]
     path = os.path.join(paths.policy, str(step))
     agents = [load_policy(path, overrides, seed) for overrides in behaviours]  # all refused first
+    for agent, _ in agents:
+        agent.statistics_frozen = True  # observation normalisation as saved: nothing learns
     meta = agents[0][1]
     config = meta["config"]
     explore_step = step - config["warmup_steps"]  # the step argument of the agent's next action
     if explore_step < 0:
+        later = [s for s in requested_steps(paths.policy, None, "policy")
+                 if s >= config["warmup_steps"]]
         raise ValueError(f"step {step} is in the run's warm-up (its first "
                          f"{config['warmup_steps']} env steps), where no exploration acts yet; "
-                         "pass a later --step")
+                         + (f"pass a later --step (policy checkpoints since: "
+                            f"{', '.join(map(str, later))})" if later
+                            else "the run has no policy checkpoint after it yet"))
     for text, (agent, _) in zip(explore_with, agents):
         if getattr(agent, "pi_e_from", None) == "reward":
             raise ValueError(f"--explore_with={text}: with agent.pi_e_from=reward, pi_E starts "
@@ -128,6 +136,7 @@ def exploration_rollout(workdir: str, step: int | None, explore_with: list[str],
         for episode in range(episodes):
             env = make_env(config["task"], EVAL_SEED_BASE + episode, config["action_repeat"])
             try:
+                check_observation_size(env, config["task"], meta["obs_dim"], path)
                 played.append(rollout(env, agent, explore_step, column))
             finally:
                 env.physics.free()

@@ -14,12 +14,14 @@ import numpy as np
 EVAL_SEED_BASE = 1_000_000
 
 
-def load_policy(path: str, agent_overrides: dict[str, Any] | None = None, seed: int = 0):
+def load_policy(path: str, agent_overrides: dict[str, Any] | None = None, seed: int = 0
+                ) -> tuple[Any, dict[str, Any]]:
     """The agent saved in a policy checkpoint folder, ready for act(obs, "eval"), and its metadata;
-    `agent_overrides` (config.agent fields) change how it acts, validated as a config would be."""
-    from gac_dmc.agents import AGENTS, FIELDS, TRAINER_FIELDS, make_agent
+    `agent_overrides` (config.agent fields, as config.with_agent_overrides takes them) change how
+    it acts."""
+    from gac_dmc.agents import AGENTS, make_agent
     from gac_dmc.checkpointing import IncompatibleCheckpoint, restore_path
-    from gac_dmc.config import base_config, saved_config, validate
+    from gac_dmc.config import saved_config, with_agent_overrides
 
     tree, meta = restore_path(path)
     try:  # fields added since the checkpoint was written hold what it used: their defaults
@@ -28,30 +30,17 @@ def load_policy(path: str, agent_overrides: dict[str, Any] | None = None, seed: 
             raise ValueError(f"unknown agent {config.agent.name!r}")
     except (KeyError, TypeError, ValueError) as e:
         raise IncompatibleCheckpoint(f"{path} does not fit this gac_dmc's agents: {e}") from None
-    for field, value in (agent_overrides or {}).items():
-        if field not in config.agent:
-            raise ValueError(f"config.agent has no field {field!r}; see gac_dmc/config.py")
-        try:
-            config.agent[field] = value
-        except TypeError:
-            raise ValueError(f"config.agent.{field} takes a {type(config.agent[field]).__name__}"
-                             f", got {value!r}") from None
-    if agent_overrides and config.agent.name in AGENTS:
-        # Another agent (name=...) does not read the run's settings of its own agent's fields.
-        keep = (*TRAINER_FIELDS, *FIELDS[config.agent.name], *agent_overrides)
-        defaults = base_config(config.task).agent
-        for field in config.agent:
-            if field not in keep:
-                config.agent[field] = defaults[field]
     if agent_overrides:
-        validate(config)
+        config = with_agent_overrides(config, agent_overrides)
     try:
         agent = make_agent(config.agent, meta["obs_dim"], meta["act_dim"], device="cpu",
                            seed=seed)
         agent.load_policy_state(tree)
     except (KeyError, TypeError, ValueError) as e:
-        what = "the agent as changed" if agent_overrides else "this gac_dmc's agents"
-        raise IncompatibleCheckpoint(f"{path} does not fit {what}: {e}") from None
+        if agent_overrides:  # another agent's networks: a bad request, not a bad checkpoint
+            raise ValueError(f"{config.agent.name} cannot act with this run's "
+                             f"{meta['config']['agent']['name']} networks: {e}") from None
+        raise IncompatibleCheckpoint(f"{path} does not fit this gac_dmc's agents: {e}") from None
     return agent, meta
 
 

@@ -3,6 +3,7 @@ real run's task."""
 
 import json
 import os
+import re
 import shutil
 
 import pytest
@@ -38,8 +39,9 @@ def test_a_policy_loads_as_another_agent_or_with_changed_fields(tiny_run):
     assert type(narrow) is GAC and (narrow.sample_range, narrow.num_samples) == (1.0, 8)
     assert type(sac) is SAC
     for agent in (narrow, sac):  # the same networks
-        for mine, saved in zip(agent.actor.parameters(), gac.actor.parameters()):
-            assert mine.equal(saved)
+        for net in ("actor", "critic"):
+            mine, saved = getattr(agent, net).parameters(), getattr(gac, net).parameters()
+            assert all(a.equal(b) for a, b in zip(mine, saved, strict=True))
 
 
 @pytest.mark.slow
@@ -48,12 +50,41 @@ def test_a_policy_loads_as_another_agent_or_with_changed_fields(tiny_run):
     ({"sample_range": "wide"}, "config.agent.sample_range takes a float, got 'wide'"),
     ({"samples": 4}, "config.agent has no field 'samples'"),
     ({"name": "sac", "num_samples": 8}, "config.agent.num_samples=8 is not read by sac"),
+    ({"sample_range": None}, "config.agent.sample_range takes a finite float, got None"),
+    ({"beta": float("inf")}, "config.agent.beta takes a finite float, got inf"),
+    ({"num_samples": True}, "config.agent.num_samples takes an int, got True"),
+    ({"target_entropy": "high"}, "config.agent.target_entropy takes a float, got 'high'"),
+    ({"hidden_dims": 64}, "config.agent.hidden_dims is fixed by the run's saved networks"),
+    ({"normalize_obs": True}, "config.agent.normalize_obs is fixed by the run's saved networks"),
+    ({"name": "td3"}, "td3 cannot act with this run's gac networks: parameter "),
 ])
 def test_changed_fields_are_validated_as_a_config_is(tiny_run, overrides, message):
     from gac_dmc.policy import load_policy
 
-    with pytest.raises(ValueError, match=message):
+    with pytest.raises(ValueError, match=re.escape(message)):
         load_policy(_policy(tiny_run, 800), overrides)
+
+
+@pytest.mark.slow
+def test_a_none_field_takes_none_or_its_type(tiny_run):
+    from gac_dmc.policy import load_policy
+
+    assert load_policy(_policy(tiny_run, 800), {"target_entropy": -3})[0].target_entropy == -3.0
+    assert load_policy(_policy(tiny_run, 800), {"target_entropy": None})[0].target_entropy == -6.0
+
+
+def test_a_saved_config_is_typed_as_the_base_config():
+    from gac_dmc.config import base_config, config_to_dict, saved_config
+
+    config = base_config("walker-walk")
+    config.agent.hidden_dims = (32, 32)
+    config.agent.target_entropy = -3.0
+    restored = saved_config(config_to_dict(config))
+    assert restored == config and restored.agent.hidden_dims == (32, 32)
+    assert restored.agent.get_type("target_entropy") is float
+    with pytest.raises(ValueError, match="the saved config's config.agent.num_samples='many' "
+                                         "is not an int"):
+        saved_config({**config_to_dict(config), "agent": {"num_samples": "many"}})
 
 
 def _rollout(workdir, *flags):
@@ -91,13 +122,14 @@ def test_rows_per_behaviour_on_the_same_episodes_and_draws(tiny_run, tmp_path):
      "--explore_with takes as_run or field=value[,field=value] of config.agent, got "
      "'sample_range'"),
     (("--step=0",), "step 0 is in the run's warm-up (its first 400 env steps), where no "
-                    "exploration acts yet; pass a later --step"),
+                    "exploration acts yet; pass a later --step (policy checkpoints since: 400, "
+                    "800, 1200)"),
     (("--step=400", "--explore_with=pi_e_from=reward"),
      "--explore_with=pi_e_from=reward: with agent.pi_e_from=reward, pi_E starts at the first "
      "update on a reward, which a policy checkpoint does not record; add pi_e_from=warmup to "
      "count beta_t's epochs from the end of warm-up"),
 ])
-def test_what_cannot_be_explored_is_refused_in_one_line_before_any_episode(tiny_run, tmp_path,
+def test_what_cannot_be_explored_is_refused_in_one_line_writing_nothing(tiny_run, tmp_path,
                                                                           flags, message):
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
@@ -105,3 +137,15 @@ def test_what_cannot_be_explored_is_refused_in_one_line_before_any_episode(tiny_
     assert proc.returncode == 1
     assert proc.stderr.strip().splitlines() == [f"gac_dmc.exploration_rollout: error: {message}"]
     assert not os.path.exists(os.path.join(workdir, "plots"))
+
+
+def test_frozen_statistics_stay_as_loaded_while_exploring():
+    import numpy as np
+
+    from gac_dmc.agents import GAC
+
+    agent = GAC(3, 2, hidden_dims=(8, 8), normalize_obs=True)
+    agent.act(np.ones(3, np.float32), "explore", 0)
+    agent.statistics_frozen = True
+    agent.act(np.zeros(3, np.float32), "explore", 0)
+    assert agent.obs_norm.count == 1

@@ -78,6 +78,7 @@ class ActorCritic:
         self.generator = torch.Generator(self.device)
         self.generator.manual_seed(seed + 1)
         self.obs_norm = RunningNorm(obs_dim) if normalize_obs else None
+        self.statistics_frozen = False  # True: training-mode acting leaves obs_norm as it is
 
     def fresh_target(self, critic: Critic) -> Critic:
         """Target critics as a copy of `critic`, or (target_init="independent", as the authors'
@@ -85,8 +86,9 @@ class ActorCritic:
         return self._make_critic() if self.target_init == "independent" else copy.deepcopy(critic)
 
     def observe(self, obs: np.ndarray, mode: str) -> torch.Tensor:
-        """The observation as the networks take it; training observations update the statistics."""
-        if self.obs_norm is not None and mode != "eval":
+        """The observation as the networks take it; training observations update the statistics
+        unless they are frozen (tools that act from a checkpoint without training)."""
+        if self.obs_norm is not None and mode != "eval" and not self.statistics_frozen:
             self.obs_norm.update(obs)
         return self.normalize(torch.as_tensor(obs, device=self.device).unsqueeze(0))
 
