@@ -355,6 +355,32 @@ def _a(kind: type) -> str:
     return f"{'an' if kind.__name__[0] in 'aeiou' else 'a'} {kind.__name__}"
 
 
+def parse_agent_overrides(text: str) -> dict[str, Any]:
+    """field=value[,field=value] of scalar config.agent fields, typed: true, false and none (in
+    any case), numbers, else strings."""
+    overrides = {}
+    for item in text.split(","):
+        field, eq, value = (part.strip() for part in item.partition("="))
+        if not (field and eq and value):
+            raise ValueError("field=value[,field=value] of config.agent")
+        overrides[field] = _typed(value)
+    return overrides
+
+
+def _typed(value: str) -> Any:
+    lowered = value.lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    if lowered == "none":
+        return None
+    for kind in (int, float):
+        try:
+            return kind(value)
+        except ValueError:
+            pass
+    return value
+
+
 # What a saved policy fixes: the networks' shapes and their input normalisation.
 POLICY_FIELDS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
                  "actor_width", "normalize_obs")

@@ -46,32 +46,15 @@ _OBSERVATION = flags.DEFINE_string(
 
 
 def parse_explore_with(text: str) -> dict[str, Any]:
-    """`as_run` or field=value[,field=value] as config.agent overrides of scalar fields: true,
-    false and none (in any case), numbers, else strings."""
+    """`as_run` (no overrides) or config.agent overrides, field=value[,field=value]."""
+    from gac_dmc.config import parse_agent_overrides
+
     if text == AS_RUN:
         return {}
-    overrides = {}
-    for item in text.split(","):
-        field, eq, value = (part.strip() for part in item.partition("="))
-        if not (field and eq and value):
-            raise ValueError(f"--explore_with takes {AS_RUN} or field=value[,field=value] of "
-                             f"config.agent, got {text!r}")
-        overrides[field] = _typed(value)
-    return overrides
-
-
-def _typed(value: str) -> Any:
-    lowered = value.lower()
-    if lowered in ("true", "false"):
-        return lowered == "true"
-    if lowered == "none":
-        return None
-    for kind in (int, float):
-        try:
-            return kind(value)
-        except ValueError:
-            pass
-    return value
+    try:
+        return parse_agent_overrides(text)
+    except ValueError as e:
+        raise ValueError(f"--explore_with takes {AS_RUN} or {e}, got {text!r}") from None
 
 
 def rollout(env: Any, agent: Any, explore_step: int, column: int | None

@@ -11,16 +11,15 @@ import pytest
 from conftest import run_module
 
 
-def test_explore_with_is_parsed_as_config_values():
-    from gac_dmc.exploration_rollout import parse_explore_with
+def test_agent_overrides_are_parsed_as_config_values():
+    from gac_dmc.config import parse_agent_overrides
 
-    assert parse_explore_with("as_run") == {}
-    assert parse_explore_with("sample_range=2, num_samples=8,greedy=false,name=sac") == {
+    assert parse_agent_overrides("sample_range=2, num_samples=8,greedy=false,name=sac") == {
         "sample_range": 2, "num_samples": 8, "greedy": False, "name": "sac"}
-    assert parse_explore_with("beta=0.5,target_entropy=none") == {"beta": 0.5,
-                                                                  "target_entropy": None}
-    with pytest.raises(ValueError, match="as_run or field=value"):
-        parse_explore_with("sample_range")
+    assert parse_agent_overrides("beta=0.5,target_entropy=None") == {"beta": 0.5,
+                                                                     "target_entropy": None}
+    with pytest.raises(ValueError, match="field=value"):
+        parse_agent_overrides("sample_range")
 
 
 def _policy(run: str, step: int) -> str:
