@@ -1,6 +1,6 @@
 """Opens a run's checkpoints for the tools that read them: a policy checkpoint as an agent that
-acts (evaluator, Q visualizer, critic agreement), a full checkpoint with its replay's complete
-episodes (critic bias, exploration report)."""
+acts, as the run did or changed (evaluator, Q visualizer, critic agreement, exploration rollouts),
+a full checkpoint with its replay's complete episodes (critic bias, exploration report)."""
 
 from __future__ import annotations
 
