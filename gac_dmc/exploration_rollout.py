@@ -13,7 +13,8 @@ Every row plays the same episodes (the evaluation episodes' task seeds) from the
 Per row, the columns of gac_dmc.exploration_report: the actions' |a|, share at the bounds and
 step-to-step change, the return and its part from --from_position on, --observation's mean and
 99th percentile from there, and the means of what the exploration reports (GAC: pi_E's weight
-entropy, the chosen candidate's rank, beta_t).
+entropy, the chosen candidate's rank, beta_t); below the table, each row minus the first,
+episode by episode, with 95% bootstrap intervals.
 Writes `<workdir>/plots/exploration_rollout_<step>.json` and prints the table.
 """
 
@@ -75,6 +76,35 @@ def rollout(env: Any, agent: Any, explore_step: int, column: int | None
             np.asarray(observed) if column is not None else None, infos)
 
 
+def per_episode(played: list[tuple], from_position: int) -> dict[str, list]:
+    """Each episode's return, its part from `from_position` on and, where an observation is
+    followed, that part's mean (None in an episode without such steps): what pairs the rows."""
+    out: dict[str, list] = {"returns": [float(p[1].sum()) for p in played],
+                            "late_returns": [float(p[1][from_position:].sum()) for p in played]}
+    if played[0][2] is not None:
+        out["observed_means"] = [float(p[2][from_position:].mean())
+                                 if len(p[2]) > from_position else None for p in played]
+    return out
+
+
+def paired_differences(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each row after the first minus the first, episode by episode (the same task seeds): mean
+    differences with 95% bootstrap intervals of the late return and the followed observation."""
+    from gac_dmc.stats import bootstrap_ci
+
+    first, out = rows[0], []
+    for row in rows[1:]:
+        diff: dict[str, Any] = {"explore_with": row["explore_with"]}
+        for key in ("late_returns", "observed_means"):
+            pairs = [(a, b) for a, b in zip(row.get(key, []), first.get(key, []))
+                     if a is not None and b is not None]
+            if pairs:
+                d = np.array([a - b for a, b in pairs])
+                diff[key] = [float(d.mean()), *bootstrap_ci(d)]
+        out.append(diff)
+    return out
+
+
 def exploration_rollout(workdir: str, step: int | None, explore_with: list[str], episodes: int,
                         seed: int, from_position: int, observation: str | None
                         ) -> tuple[dict[str, Any], str]:
@@ -134,10 +164,11 @@ def exploration_rollout(workdir: str, step: int | None, explore_with: list[str],
             row["explore"] = {name: float(np.mean([i[name] for i in infos])) for name in infos[0]}
         row.pop("window")
         rows.append({"explore_with": text, "agent": agent.__class__.__name__.lower(), **row,
-                     "returns": [float(p[1].sum()) for p in played]})
+                     **per_episode(played, from_position)})
     report = {"task": config["task"], "agent": config["agent"]["name"], "step": step,
               "explore_step": explore_step, "episodes": episodes, "seed": seed,
-              "from_position": from_position, "observation": observation, "rows": rows}
+              "from_position": from_position, "observation": observation, "rows": rows,
+              "paired_differences": paired_differences(rows)}
     out = os.path.join(paths.root, "plots", f"exploration_rollout_{step}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     write_json_atomic(out, report)
@@ -152,8 +183,16 @@ def format_report(report: dict[str, Any]) -> str:
              f"(step {report['explore_step']} after warm-up), {report['episodes']} training-mode "
              "episodes per row, nothing learning")
     labels = [r["explore_with"] for r in report["rows"]]
-    return "\n".join([title, window_table("explore_with", labels, report["rows"],
-                                          report["from_position"], report["observation"])])
+    lines = [title, window_table("explore_with", labels, report["rows"],
+                                 report["from_position"], report["observation"])]
+    names = {"late_returns": f"return from step {report['from_position']}",
+             "observed_means": f"{report['observation']} from step {report['from_position']}"}
+    for diff in report["paired_differences"]:
+        cells = [f"{name} {diff[key][0]:+.4g} [{diff[key][1]:+.4g}, {diff[key][2]:+.4g}]"
+                 for key, name in names.items() if key in diff]
+        lines.append(f"{diff['explore_with']} minus {labels[0]}, paired over episodes (95% "
+                     f"bootstrap): {'; '.join(cells)}")
+    return "\n".join(lines)
 
 
 def _report() -> list[str]:

@@ -111,6 +111,13 @@ def test_rows_per_behaviour_on_the_same_episodes_and_draws(tiny_run, tmp_path):
     assert 0 <= gac["explore"]["pi_e_entropy"] <= 3.466  # at most log(32)
     assert "explore" not in sac and lines[3].split()[-3:] == ["-", "-", "-"]
     assert again == gac  # each row from the same seed, on the same episode
+    assert len(gac["late_returns"]) == len(gac["observed_means"]) == 1
+    versus_sac, versus_itself = report["paired_differences"]
+    late = sac["late_returns"][0] - gac["late_returns"][0]
+    assert versus_sac["late_returns"] == pytest.approx([late, late, late])
+    assert versus_itself["observed_means"] == [0.0, 0.0, 0.0]
+    assert lines[-2] == ("as_run minus as_run, paired over episodes (95% bootstrap): return from "
+                         "step 10 +0 [+0, +0]; height from step 10 +0 [+0, +0]")
     assert gac["returns"] != sac["returns"]
     assert gac["episodes"] == 1 and 0 < gac["observed_mean"] <= gac["observed_p99"]
 
