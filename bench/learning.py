@@ -207,7 +207,12 @@ def main(argv: list[str]) -> None:
     if _VERSUS_AGENT.value and not _VERSUS.value:
         sys.exit("bench/learning.py: error: --versus_agent needs --versus=<variant>")
     versus = results.variant_label(_VERSUS.value) if _VERSUS.value else None
+    steps, agents = _ENV_STEPS.value, _AGENTS.value
     try:
+        given = _ANCHORS.value and flags.FLAGS["anchors"].present
+        if given and not os.path.isfile(_ANCHORS.value):
+            raise results.ResultsError(f"--anchors={_ANCHORS.value}: no such file")
+        anchors = read_anchors(_ANCHORS.value, steps)  # a bad file stops it before any training
         joined = len(results.variant_names(variant())) > 1
         if joined and (_DRY_RUN.value or not _TABLE_ONLY.value):
             sys.exit(f"bench/learning.py: error: --variant={variant()!r} joins variants with "
@@ -234,9 +239,7 @@ def main(argv: list[str]) -> None:
                 first_rewards += results.join_variants(first_rewards, spec, sources)
     except (results.ResultsError, ConfigError, RowsError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
-    steps, agents = _ENV_STEPS.value, _AGENTS.value
     tasks = [published_task(t) for t in _TASKS.value]  # as the rows and anchors spell them
-    anchors = read_anchors(_ANCHORS.value, steps)
     print(f"Final evaluation return at {steps} env steps ({_RESULTS.value}, variant "
           f"{variant()!r}; ours: mean ± population std over seeds (n: each seed); published: "
           "mean ± std (seeds)):\n")

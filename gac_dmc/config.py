@@ -24,16 +24,30 @@ class ConfigError(ValueError):
 
 
 def require_config_file(flag: str, value: str) -> None:
-    """A --config=<file>[:<arg>] whose file is missing ends in one line naming the files beside it,
-    before ml_collections turns it into a deferred error at first use."""
+    """A --config=<file>[:<arg>] that is missing, does not run as Python or defines no
+    get_config ends in one line, before ml_collections loads it with a traceback or a deferred
+    error at first use."""
+    import importlib.util
+
     path = value.partition(":")[0]
-    if os.path.isfile(path):
-        return
-    folder = os.path.dirname(path) or "."
-    files = sorted(f for f in os.listdir(folder) if f.endswith(".py")) if os.path.isdir(folder) \
-        else []
-    there = f"; {folder}/ holds {', '.join(files)}" if files else ""
-    raise ConfigError(f"--{flag}={value}: no such config file{there}")
+    if not os.path.isfile(path):
+        folder = os.path.dirname(path) or "."
+        files = sorted(f for f in os.listdir(folder) if f.endswith(".py")) \
+            if os.path.isdir(folder) else []
+        there = f"; {folder}/ holds {', '.join(files)}" if files else ""
+        raise ConfigError(f"--{flag}={value}: no such config file{there}")
+    spec = importlib.util.spec_from_loader(
+        "gac_dmc_config_check", importlib.machinery.SourceFileLoader("gac_dmc_config_check", path))
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as e:  # the file is the user's code: any error is a bad config file
+        raise ConfigError(f"--{flag}={value}: {path} does not load as a Python config file "
+                          f"({type(e).__name__}: {' '.join(str(e).split())}); a config file is "
+                          "Python defining get_config(), like configs/walker.py") from None
+    if not callable(getattr(module, "get_config", None)):
+        raise ConfigError(f"--{flag}={value}: {path} defines no get_config(); a config file is "
+                          "Python defining get_config(), like configs/walker.py")
 
 
 def simba_sac_settings(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:
@@ -167,6 +181,16 @@ def _positive(config: ml_collections.ConfigDict, names: tuple[str, ...]) -> None
             raise ConfigError(f"config.{name} must be positive, got {value!r}")
 
 
+def _check_finite(config: ml_collections.ConfigDict, prefix: str = "config.") -> None:
+    """NaN and inf pass every comparison check (or overflow one): refused here, by name."""
+    for key, value in config.items():
+        if isinstance(value, ml_collections.ConfigDict):
+            _check_finite(value, f"{prefix}{key}.")
+        elif any(isinstance(v, float) and not math.isfinite(v)
+                 for v in (value if isinstance(value, tuple) else (value,))):
+            raise ConfigError(f"{prefix}{key} must be a finite number, got {value!r}")
+
+
 def _check_tuple_types(config: ml_collections.ConfigDict, defaults: ml_collections.ConfigDict,
                        prefix: str = "config.") -> None:
     """Elements of a tuple field must have its default's type: ml_collections checks scalars
@@ -210,6 +234,7 @@ def validate(config: ml_collections.ConfigDict) -> None:
             f"unknown agent {config.agent.name!r}; valid agents: {', '.join(sorted(AGENTS))}")
     defaults = base_config(config.task)
     _check_tuple_types(config, defaults)
+    _check_finite(config)
     _positive(config, ("num_env_steps", "action_repeat", "batch_size", "replay_capacity",
                        "eval_interval", "checkpoint_interval", "keep_checkpoints",
                        "updates_per_env_step", "agent.num_critics", "agent.actor_lr",

@@ -133,14 +133,27 @@ def load_groups(paths: list[str], variants: list[str] | None = None,
     return groups
 
 
+ANCHOR_COLUMNS = ("task", "agent", "env_steps", "mean_return", "std_return", "n_seeds")
+
+
 def read_anchors(path: str) -> Anchors:
     """Published returns (../shared/anchors/dmc_returns.csv columns) by task (its published_task
-    spelling) and agent."""
+    spelling) and agent; a file of other columns or values is a ResultsError naming it."""
+    from gac_dmc.results import ResultsError
+
     anchors: Anchors = {}
     with open(path, newline="") as f:
-        for row in csv.DictReader(f):
+        reader = csv.DictReader(f)
+        missing = [c for c in ANCHOR_COLUMNS if c not in (reader.fieldnames or ())]
+        if missing:
+            raise ResultsError(f"{path} is not a file of published returns: it lacks the columns "
+                               f"{', '.join(missing)} (see ../shared/anchors/dmc_returns.csv)")
+        for line, row in enumerate(reader, start=2):
+            try:
+                point = (int(row["env_steps"]), float(row["mean_return"]),
+                         float(row["std_return"]), int(row["n_seeds"]))
+            except (TypeError, ValueError) as e:
+                raise ResultsError(f"{path} line {line}: {e}; fix or remove the row") from None
             by_agent = anchors.setdefault(published_task(row["task"]), {})
-            by_agent.setdefault(row["agent"], []).append(
-                (int(row["env_steps"]), float(row["mean_return"]), float(row["std_return"]),
-                 int(row["n_seeds"])))
+            by_agent.setdefault(row["agent"], []).append(point)
     return anchors

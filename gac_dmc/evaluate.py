@@ -9,6 +9,7 @@ folder>` scores one checkpoint from anywhere. Writes only `<workdir>/eval/` (see
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import signal
 import sys
@@ -250,6 +251,15 @@ def check_flags() -> None:
                         f"{_SAMPLES.value} and {_SHADOW_SIZE.value}")
     if _WAIT_FOR_RUN.value and _ONCE.value:
         raise EvalError("--wait_for_run is for following a run; it does not go with --once")
+    if not (_FPS.value >= 0 and math.isfinite(_FPS.value)) or _CAMERA.value < -1:
+        raise EvalError(f"--video_fps must be >= 0 (0: real time) and --camera_id >= -1 (-1: the "
+                        f"free camera), got {_FPS.value} and {_CAMERA.value}")
+    if _CHECKPOINT.value and _WORKDIR.value:
+        raise EvalError("--checkpoint scores one policy checkpoint, --workdir a run's: pass one "
+                        "of them")
+    if _OUTPUT_DIR.value and not _CHECKPOINT.value:
+        raise EvalError("--output_dir goes with --checkpoint; a run's scores and videos go to "
+                        "<run>/eval")
 
 
 def main(argv: list[str]) -> None:
@@ -309,6 +319,8 @@ def main(argv: list[str]) -> None:
 
 
 def _score_one(path: str, output_dir: str | None) -> None:
+    """Scores one policy checkpoint; with output_dir, under its lock, appends the score (a step
+    it has not scored) and writes the video there."""
     import json
 
     from gac_dmc.checkpointing import CheckpointError
@@ -316,19 +328,28 @@ def _score_one(path: str, output_dir: str | None) -> None:
 
     path = os.path.abspath(path)
     step = int(os.path.basename(path)) if os.path.basename(path).isdigit() else 0
-    video = os.path.join(output_dir, "videos", f"{step}.mp4") if output_dir and \
-        _VIDEO_EVERY.value != 0 else None
-    try:
-        row = score_checkpoint(path, step, video)
-    except (CheckpointError, ValueError, OSError) as e:
-        raise EvalError(f"cannot score {path}: {e}") from e
-    print(json.dumps(row))
-    if output_dir:
-        scores = os.path.join(output_dir, "scores.jsonl")
-        last = max((r["step"] for r in read_rows(scores, score_row_problem)), default=-1)
-        writer = MetricsWriter(scores, os.path.join(output_dir, "tensorboard"), last)
-        writer.write(row)
-        writer.close()
+    with contextlib.ExitStack() as stack:
+        if output_dir:
+            os.makedirs(output_dir, exist_ok=True)
+            stack.enter_context(acquire_lock(os.path.join(output_dir, "evaluator.lock"),
+                                             holder="evaluator"))
+            scores = os.path.join(output_dir, "scores.jsonl")
+            steps = [r["step"] for r in read_rows(scores, score_row_problem)]
+            if step in steps:
+                raise EvalError(f"{scores} already holds a score of step {step}; pass another "
+                                "--output_dir")
+        video = os.path.join(output_dir, "videos", f"{step}.mp4") if output_dir and \
+            _VIDEO_EVERY.value != 0 else None
+        try:
+            row = score_checkpoint(path, step, video)
+        except (CheckpointError, ValueError, OSError) as e:
+            raise EvalError(f"cannot score {path}: {e}") from e
+        print(json.dumps(row))
+        if output_dir:
+            writer = MetricsWriter(scores, os.path.join(output_dir, "tensorboard"),
+                                   max(steps, default=-1))
+            writer.write(row)
+            writer.close()
 
 
 if __name__ == "__main__":

@@ -7,7 +7,7 @@ import fcntl
 import os
 
 from gac_dmc.checkpointing import finalized_steps
-from gac_dmc.metrics import read_rows, score_row_problem
+from gac_dmc.metrics import RowsError, read_rows, score_row_problem
 from gac_dmc.workdir import RunPaths, read_json
 
 
@@ -44,7 +44,7 @@ def run_status(workdir: str) -> RunStatus:
     ok = [r for r in rows if r["status"] == "ok"]
     done = os.path.exists(paths.done)
     if done:
-        env_steps = read_json(paths.done)["env_steps"]
+        env_steps = _finished_steps(paths.done)
     else:
         train_rows = read_rows(paths.train_metrics)
         env_steps = max([*finalized_steps(paths.checkpoints),
@@ -66,6 +66,19 @@ def run_status(workdir: str) -> RunStatus:
                      best_return=max((r["return_mean"] for r in ok), default=None),
                      scored=len(scored), policy_checkpoints=len(policy_steps),
                      error=_failure(paths.failed) if state == "failed" else None)
+
+
+def _finished_steps(path: str) -> int:
+    """The env steps a DONE file records (written whole, but a person may have edited it)."""
+    try:
+        steps = read_json(path)["env_steps"]
+    except (ValueError, KeyError, TypeError) as e:
+        steps = e
+    if isinstance(steps, bool) or not isinstance(steps, int):
+        raise RowsError(f"{path} is not the record a finished trainer writes ({steps!r}); delete "
+                        "it and rerun the run's trainer, which finishes the run from its "
+                        "checkpoints")
+    return steps
 
 
 def _failure(path: str) -> str:

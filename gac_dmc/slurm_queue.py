@@ -43,7 +43,17 @@ def submission_lock(folder: str) -> Iterator[None]:
 def recorded_jobs(folder: str) -> dict[str, str]:
     """{workdir: job id} of the sweep whose submitit folder is `folder`; empty before any."""
     path = os.path.join(folder, JOBS_FILE)
-    return read_json(path) if os.path.exists(path) else {}
+    if not os.path.exists(path):
+        return {}
+    try:
+        jobs = read_json(path)
+    except ValueError as e:
+        jobs = e
+    if not isinstance(jobs, dict) or not all(isinstance(v, str) for v in jobs.values()):
+        raise QueueError(f"{path} is not the record of this sweep's Slurm jobs ({jobs!r:.80}); "
+                         "restore it, or delete it once squeue lists none of the sweep's jobs "
+                         "(it keeps a rerun from submitting a queued run twice)")
+    return jobs
 
 
 def record_jobs(folder: str, jobs: dict[str, str]) -> None:

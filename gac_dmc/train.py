@@ -27,7 +27,7 @@ from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, read_json,
-                             write_json_atomic)
+                             record_config_change, write_json_atomic)
 
 
 def define_flags() -> None:
@@ -62,7 +62,8 @@ class Diverged(RuntimeError):
 class Trainer:
     """Owns one run: environment, agent, replay, checkpoints and metrics, and the training loop."""
 
-    def __init__(self, config: ConfigDict, paths: RunPaths):
+    def __init__(self, config: ConfigDict, paths: RunPaths,
+                 config_change: dict[str, list] | None = None):
         import torch
 
         from gac_dmc import rng
@@ -72,6 +73,7 @@ class Trainer:
         from gac_dmc.replay import ReplayBuffer
 
         self.config, self.paths = config, paths
+        self.config_change = config_change or {}  # allowed by --allow_config_change
         # Auto leaves a core for the env, the evaluator and the OS: oversubscribed torch threads
         # slow a run several-fold.
         threads = config.num_threads or max(1, min(4, len(os.sched_getaffinity(0)) - 1))
@@ -351,7 +353,11 @@ class Trainer:
         c = self.config
         previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
+            # restore may record the first reward before MetricsWriter makes the folder
+            os.makedirs(os.path.dirname(self.paths.first_reward), exist_ok=True)
             start = self.restore()
+            if self.config_change:
+                record_config_change(self.paths, self.config, self.config_change)
             self.metrics = MetricsWriter(self.paths.train_metrics, self.paths.train_tensorboard,
                                          start)
             self._start_time = self._clock = time.time()
@@ -403,8 +409,8 @@ def main(argv: list[str]) -> None:
     try:
         validate(config)
         device = resolve_device(config.device)  # here, not on a sweep's host, which may lack it
-        paths, _lock = prepare_workdir(config, flags.FLAGS.workdir or default_workdir(config),
-                                       flags.FLAGS.allow_config_change)
+        paths, _lock, changed = prepare_workdir(
+            config, flags.FLAGS.workdir or default_workdir(config), flags.FLAGS.allow_config_change)
     except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     if os.path.exists(paths.done):
@@ -419,7 +425,7 @@ def main(argv: list[str]) -> None:
     with contextlib.suppress(FileNotFoundError):
         os.remove(paths.failed)  # an earlier start's; this one may get further
     try:
-        sys.exit(Trainer(config, paths).run())
+        sys.exit(Trainer(config, paths, changed).run())
     except (Diverged, IncompatibleCheckpoint, RowsError, LinkInRunFolder) as e:
         fail(paths, f"gac_dmc.train: error: {e}")
     except (CheckpointWriteError, OSError) as e:

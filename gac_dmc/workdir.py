@@ -177,13 +177,20 @@ def describe_changes(changed: dict[str, list]) -> str:
     return "; ".join(f"{k}: {a!r} -> {b!r}" for k, (a, b) in changed.items())
 
 
-def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tuple[RunPaths, IO]:
-    """Creates the run folder, takes its lock and checks the config against config.json."""
-    import datetime
-
+def prepare_workdir(config: Any, workdir: str, allow_config_change: bool
+                    ) -> tuple[RunPaths, IO, dict[str, list]]:
+    """Creates the run folder (never inside another run's: config.json and trainer.lock), takes
+    its lock and checks the config against config.json; returns the allowed changes, which
+    `record_config_change` writes once the run has resumed under them."""
     from gac_dmc.config import ConfigError, config_to_dict, read_saved
 
     paths = RunPaths(os.path.abspath(workdir))
+    parent = os.path.dirname(paths.root)
+    while parent != os.path.dirname(parent):
+        if os.path.isfile(RunPaths(parent).config) and os.path.isfile(RunPaths(parent).lock):
+            raise ConfigError(f"workdir {workdir} is inside the run folder {parent}, where no "
+                              "tool would find it; choose a folder outside it")
+        parent = os.path.dirname(parent)
     try:
         os.makedirs(paths.root, exist_ok=True)
         lock = acquire_lock(paths.lock)
@@ -195,9 +202,19 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool) -> tup
         raise ConfigError(f"config differs from {paths.config} ({describe_changes(changed)}); "
                           "rerun with the original config, or pass --allow_config_change to "
                           "resume anyway")
-    if changed:
-        with open_append(paths.config_changes) as f:
-            f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
-                                "changed": changed}) + "\n")
+    if not changed:
+        write_json_atomic(paths.config, config_to_dict(config))
+    return paths, lock, changed
+
+
+def record_config_change(paths: RunPaths, config: Any, changed: dict[str, list]) -> None:
+    """config.json and a config_changes.jsonl line for a change the run has resumed under: a
+    resume that failed (a checkpoint of other networks) leaves the run's record as it was."""
+    import datetime
+
+    from gac_dmc.config import config_to_dict
+
+    with open_append(paths.config_changes) as f:
+        f.write(json.dumps({"at": datetime.datetime.now(datetime.timezone.utc).isoformat(),
+                            "changed": changed}) + "\n")
     write_json_atomic(paths.config, config_to_dict(config))
-    return paths, lock

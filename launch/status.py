@@ -42,7 +42,10 @@ def main(argv: list[str]) -> None:
     if not os.path.isdir(_ROOT.value):
         sys.exit(f"status: error: no such folder: {_ROOT.value}")
     root = os.path.abspath(_ROOT.value)
-    jobs = slurm_jobs(root)
+    try:
+        jobs = slurm_jobs(root)
+    except QueueError as e:
+        sys.exit(f"status: error: {e}")
     # A submitted run whose trainer has not started yet has no config.json.
     runs = sorted({*find_runs([root]), *(jobs or {})})
     if not runs:

@@ -49,8 +49,10 @@ _ALLOW_CHANGE = flags.DEFINE_bool(
     "allow_config_change", False, "Resume runs whose config.json differs from the grid's config "
     "(each trainer gets --allow_config_change and logs the change in config_changes.jsonl).")
 _MAX_PARALLEL = flags.DEFINE_integer(
-    "max_parallel", None, "Local: jobs at once (default: one per CPU core of this machine).")
-_THREADS = flags.DEFINE_integer("threads_per_run", 1, "torch threads of each trainer.")
+    "max_parallel", None, "Local: jobs at once (default: one per CPU core of this machine).",
+    lower_bound=1)
+_THREADS = flags.DEFINE_integer("threads_per_run", 1, "torch threads of each trainer (0: the "
+                                "trainer's own choice).", lower_bound=0)
 _EVAL_FLAGS = flags.DEFINE_string(
     "eval_flags", "--num_episodes=10", "Flags of each run's gac_dmc.evaluate (videos: its default).")
 _TIME_MIN = flags.DEFINE_float(
@@ -68,10 +70,12 @@ _CONSTRAINT = flags.DEFINE_string("constraint", None, "Slurm node features, e.g.
 _SBATCH = flags.DEFINE_multi_string(
     "sbatch", [], "Any other sbatch option as name=value (repeat the flag), e.g. "
     "--sbatch=reservation=rl --sbatch=exclude=node7; written as #SBATCH --name=value.")
-_CPUS = flags.DEFINE_integer("cpus_per_task", 2, "Slurm CPUs per job (trainer + evaluator).")
-_GPUS = flags.DEFINE_integer("gpus_per_node", 0, "Slurm GPUs per job.")
+_CPUS = flags.DEFINE_integer("cpus_per_task", 2, "Slurm CPUs per job (trainer + evaluator).",
+                             lower_bound=1)
+_GPUS = flags.DEFINE_integer("gpus_per_node", 0, "Slurm GPUs per job.", lower_bound=0)
 _MEM_GB = flags.DEFINE_float("mem_gb", 8, "Slurm memory per job in GB.")
-_ARRAY_PARALLELISM = flags.DEFINE_integer("array_parallelism", 64, "Slurm jobs running at once.")
+_ARRAY_PARALLELISM = flags.DEFINE_integer("array_parallelism", 64, "Slurm jobs running at once.",
+                                          lower_bound=1)
 _SETUP = flags.DEFINE_multi_string(
     "slurm_setup", [], "Shell lines run before each Slurm job, e.g. 'source .venv/bin/activate'.")
 
@@ -372,6 +376,8 @@ def main(argv: list[str]) -> None:
     try:
         if not _TASKS.value or not _ROOT.value:
             raise ConfigError("--tasks and --root are required")
+        if not _MEM_GB.value > 0:
+            raise ConfigError(f"--mem_gb must be positive, got {_MEM_GB.value}")
         sbatch_options()
         if _EXECUTOR.value == "slurm":
             check_slurm_time()

@@ -87,6 +87,9 @@ def test_the_block_length_is_checked_against_the_repeat_only_where_blocks_are_us
     ("agent.hidden_dims", (True, 32), "config.agent.hidden_dims must be a tuple of whole numbers"),
     ("agent.reward_shifts", (0.5, "1"), "config.agent.reward_shifts must be a tuple of numbers"),
     ("batch_size", 10**8, "config.batch_size=100000000 must be at most replay_capacity=1000000"),
+    ("agent.beta", float("nan"), "config.agent.beta must be a finite number, got nan"),
+    ("agent.actor_lr", float("inf"), "config.agent.actor_lr must be a finite number, got inf"),
+    ("agent.reward_shifts", (0.5, float("nan")), "config.agent.reward_shifts must be a finite"),
 ])
 def test_invalid_values_are_rejected(field, value, message):
     config = base_config()
@@ -104,6 +107,7 @@ def test_invalid_values_are_rejected(field, value, message):
     ("--config.update_schedule=epoch", "config.update_schedule must be one of interleaved, blocks"),
     ("--config.agent.target_init=zeros",
      "config.agent.target_init must be one of copy, independent"),
+    ("--config.updates_per_env_step=inf", "config.updates_per_env_step must be a finite number"),
 ])
 def test_cli_rejects_bad_values_with_one_line_and_writes_nothing(tmp_path, override, message):
     workdir = tmp_path / "run"
@@ -139,6 +143,21 @@ def test_a_missing_config_file_is_named_with_the_files_beside_it(monkeypatch):
     with pytest.raises(ConfigError, match=r"^--config=configs/x.py:run: no such config file; "
                                           r"configs/ holds base.py, gac_plus.py, humanoid.py"):
         require_config_file("config", flag_argument(argv, "config"))
+
+
+def test_a_config_file_that_is_not_python_or_has_no_get_config_is_one_line(tmp_path):
+    for name, text, problem in (
+            ("run.json", '{"seed": false}', "does not load as a Python config file (NameError: "
+                                            "name 'false' is not defined)"),
+            ("broken.py", "def get_config(:\n", "does not load as a Python config file "
+                                                "(SyntaxError: invalid syntax"),
+            ("empty.py", "seed = 1\n", "defines no get_config()")):
+        path = tmp_path / name
+        path.write_text(text)
+        with pytest.raises(ConfigError) as e:
+            require_config_file("config", f"{path}:run")
+        assert str(e.value).startswith(f"--config={path}:run: {path} {problem}"), str(e.value)
+        assert "\n" not in str(e.value)
 
 
 def test_config_files_take_the_task_as_argument():
@@ -203,7 +222,8 @@ def test_warmup_actions_follow_each_agents_paper_and_a_resumed_run_keeps_its_own
         config = base_config()
         config.device, config.agent.name = "cpu", name
         config.agent.update(agent)
-        paths, lock = prepare_workdir(config, str(tmp_path / workdir), allow_config_change=False)
+        paths, lock, _ = prepare_workdir(config, str(tmp_path / workdir),
+                                         allow_config_change=False)
         lock.close()
         return config.agent.warmup_actions, json.loads(open(paths.config).read())
 
@@ -237,7 +257,7 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
     config.device = "cpu"
     assert config.agent.bf16 is None
     assert make_agent(config.agent, 4, 2, device="cpu", seed=0).bf16 == native
-    paths, lock = prepare_workdir(config, str(tmp_path / "new"), allow_config_change=False)
+    paths, lock, _ = prepare_workdir(config, str(tmp_path / "new"), allow_config_change=False)
     lock.close()
     assert json.loads(open(paths.config).read())["agent"]["bf16"] == native
     # A resumed run keeps the precision it started with, whatever this machine runs natively.
@@ -246,7 +266,7 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
     (tmp_path / "new" / "config.json").write_text(json.dumps(saved))
     again = base_config()
     again.device = "cpu"
-    paths, lock = prepare_workdir(again, str(tmp_path / "new"), allow_config_change=False)
+    paths, lock, _ = prepare_workdir(again, str(tmp_path / "new"), allow_config_change=False)
     lock.close()
     assert again.agent.bf16 == (not native)
     explicit = base_config()
@@ -258,7 +278,7 @@ def test_bf16_follows_the_hardware_and_config_json_records_what_the_run_used(tmp
     (tmp_path / "new" / "config.json").write_text(json.dumps(saved))
     old = base_config()
     old.device = "cpu"
-    paths, lock = prepare_workdir(old, str(tmp_path / "new"), allow_config_change=False)
+    paths, lock, _ = prepare_workdir(old, str(tmp_path / "new"), allow_config_change=False)
     lock.close()
     assert old.agent.bf16 is False
     # A sweep checks an existing run without resolving the device: its host may have no GPU.

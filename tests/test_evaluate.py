@@ -175,6 +175,15 @@ def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     assert not [n for n in os.listdir(os.path.join(out, "videos")) if "tmp" in n]
     atoms = _top_level_atoms(os.path.join(out, "videos", "800.mp4"))
     assert atoms.index("moov") < atoms.index("mdat")  # faststart: streams in a browser
+    # Scored there already: refused before any episode, the video and the row left as they are.
+    video = os.stat(os.path.join(out, "videos", "800.mp4"))
+    again = run_evaluate(f"--checkpoint={tiny_run}/policy/800", f"--output_dir={out}",
+                         "--video_every=1", check=False)
+    assert again.returncode != 0 and again.stderr.strip().splitlines() == [
+        f"gac_dmc.evaluate: error: {out}/scores.jsonl already holds a score of step 800; pass "
+        "another --output_dir"]
+    assert os.stat(os.path.join(out, "videos", "800.mp4")).st_mtime_ns == video.st_mtime_ns
+    assert [r["step"] for r in read_rows(os.path.join(out, "scores.jsonl"))] == [800]
 
 
 def test_ctrl_c_mid_video_is_one_line_and_leaves_no_partial_video(tiny_run, tmp_path):
@@ -235,6 +244,11 @@ def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):
     (("--workdir=x", "--video_samples=-1"), "--video_samples must be >= 0"),
     (("--workdir=x", "--video_shadow_size=0"), "--video_samples must be >= 0 and "
                                                "--video_shadow_size >= 1, got None and 0"),
+    (("--workdir=x", "--video_fps=-5"), "--video_fps must be >= 0 (0: real time) and "
+                                        "--camera_id >= -1 (-1: the free camera), got -5.0 and 0"),
+    (("--workdir=x", "--checkpoint=x/policy/0"), "--checkpoint scores one policy checkpoint, "
+                                                 "--workdir a run's: pass one of them"),
+    (("--workdir=x", "--output_dir=y"), "--output_dir goes with --checkpoint"),
 ])
 def test_bad_input_is_one_line(flags, message):
     proc = run_evaluate(*flags, check=False)

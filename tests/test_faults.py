@@ -314,6 +314,8 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
      "--config.<field> overrides (did you mean \"num_samples\" instead of \"num_sampels\"?)"),
     (("--config=configs/missing.py",), {}, "--config=configs/missing.py: no such config file; "
                                            "configs/ holds base.py, gac_plus.py"),
+    (("--config=gac_dmc/__init__.py",), {}, "--config=gac_dmc/__init__.py: "
+                                            "gac_dmc/__init__.py defines no get_config()"),
     (("--config.agent.name=ppo",), {}, "unknown agent 'ppo'"),
     (("--config.agent.num_samples=-3",), {}, "config.agent.num_samples must be positive"),
     ((), {"MUJOCO_GL": "vulkan"}, "MUJOCO_GL='vulkan' is not a MuJoCo rendering backend"),
@@ -341,6 +343,16 @@ def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
     assert proc.returncode != 0
     assert proc.stderr.strip() == f"gac_dmc.train: error: cannot write to workdir {blocker}/run: " \
                                   "Not a directory"
+    outer = tmp_path / "outer"
+    outer.mkdir()
+    (outer / "config.json").write_text("{}")
+    (outer / "trainer.lock").write_text("")
+    proc = subprocess.run(train_command(str(outer / "eval" / "run")), capture_output=True,
+                          text=True, cwd=REPO, timeout=HANG_GUARD_S)
+    assert proc.returncode != 0 and proc.stderr.strip() == (
+        f"gac_dmc.train: error: workdir {outer}/eval/run is inside the run folder {outer}, where "
+        "no tool would find it; choose a folder outside it")
+    assert sorted(os.listdir(outer)) == ["config.json", "trainer.lock"]
     (tmp_path / "empty" / "policy").mkdir(parents=True)
     proc = run_evaluate(f"--workdir={tmp_path / 'empty'}", "--once", check=False)
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [

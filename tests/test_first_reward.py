@@ -37,9 +37,9 @@ def train(workdir: str, num_env_steps: int, agent: str = "gac", seed: int = 3,
     c.keep_checkpoints, c.num_threads, c.log_to_console = 10, 1, False
     c.replay_capacity = replay_capacity
     validate(c)
-    paths, lock = prepare_workdir(c, workdir, allow_config_change=True)
+    paths, lock, changed = prepare_workdir(c, workdir, allow_config_change=True)
     try:
-        assert Trainer(c, paths).run() == 0
+        assert Trainer(c, paths, changed).run() == 0
     finally:
         lock.close()
     return paths

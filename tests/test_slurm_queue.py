@@ -1,4 +1,5 @@
-"""The sweep's record of Slurm jobs, without a cluster (tests/test_slurm.py runs one)."""
+"""The sweep's records of Slurm jobs and of finished runs, without a cluster (tests/test_slurm.py
+ runs one)."""
 
 import fcntl
 import os
@@ -19,6 +20,35 @@ def test_records_merge_and_a_resubmission_replaces_the_old_job(tmp_path):
     with slurm_queue.submission_lock(folder):
         slurm_queue.record_jobs(folder, {"/r/b": "9_0"})
     assert slurm_queue.recorded_jobs(folder) == {"/r/a": "7_0", "/r/b": "9_0"}
+
+
+@pytest.mark.parametrize("content", ["", "[1", '["7_0"]', '{"/r/a": 7}'])
+def test_a_damaged_record_is_one_line_naming_the_file(tmp_path, content):
+    folder = tmp_path / ".submitit"
+    folder.mkdir()
+    (folder / slurm_queue.JOBS_FILE).write_text(content)
+    with pytest.raises(slurm_queue.QueueError) as e:
+        slurm_queue.recorded_jobs(str(folder))
+    message = str(e.value)
+    assert message.startswith(f"{folder / slurm_queue.JOBS_FILE} is not the record of this "
+                              "sweep's Slurm jobs") and "\n" not in message
+
+
+def test_a_damaged_done_file_is_one_line_naming_the_file(tmp_path):
+    from gac_dmc.metrics import RowsError
+    from gac_dmc.run_status import run_status
+    from gac_dmc.workdir import RunPaths
+
+    paths = RunPaths(str(tmp_path / "run"))
+    os.makedirs(paths.root)
+    for content in ("", '{"env_steps": "1200"}', "[]"):
+        with open(paths.done, "w") as f:
+            f.write(content)
+        with pytest.raises(RowsError, match=f"^{paths.done} is not the record a finished trainer"):
+            run_status(paths.root)
+    with open(paths.done, "w") as f:
+        f.write('{"env_steps": 1200}')
+    assert run_status(paths.root).env_steps == 1200
 
 
 def test_a_second_sweep_waits_for_the_first_to_record_its_jobs(tmp_path):

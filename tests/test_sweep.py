@@ -84,7 +84,11 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--executor=slurm", "--dry_run", "--signal_delay_s=10"),
              "--signal_delay_s=10 leaves too little time to write a checkpoint"),
             (("--executor=slurm", "--dry_run", "--sbatch=comment=mine"),
-             "--sbatch=comment=... is taken")):
+             "--sbatch=comment=... is taken"),
+            (("--max_parallel=-1",), "flag --max_parallel=-1: -1 is not a positive integer"),
+            (("--executor=slurm", "--dry_run", "--mem_gb=-4"), "--mem_gb must be positive"),
+            (("--config.updates_per_env_step=inf",),
+             "config.updates_per_env_step must be a finite number, got inf")):
         proc = subprocess.run(sweep_command(tmp_path / "s", *flags), cwd=REPO,
                               capture_output=True, text=True, timeout=HANG_GUARD_S)
         lines = proc.stderr.strip().splitlines()

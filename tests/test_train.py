@@ -3,6 +3,7 @@
 import glob
 import json
 import os
+import shutil
 import signal
 import subprocess
 
@@ -81,9 +82,19 @@ def test_resume_with_another_config_is_refused_unless_allowed(tmp_path):
     assert proc.stderr.strip().splitlines() == [
         f"gac_dmc.train: error: config differs from {workdir}/config.json (agent.beta: 1.0 -> 0.5); "
         "rerun with the original config, or pass --allow_config_change to resume anyway"]
+    # A change that the checkpoint cannot take fails at the restore and records nothing.
+    saved = open(RunPaths(workdir).config).read()
+    proc = run_train(workdir, "--config.num_env_steps=400", "--config.warmup_steps=200",
+                     "--config.agent.num_critics=3", "--allow_config_change", check=False)
+    assert proc.returncode != 0 and "full checkpoint 400 does not fit" in proc.stderr
+    assert open(RunPaths(workdir).config).read() == saved
+    assert not os.path.exists(RunPaths(workdir).config_changes)
+    # A metrics folder deleted by hand comes back, first-reward record included.
+    shutil.rmtree(os.path.dirname(RunPaths(workdir).first_reward))
     run_train(workdir, "--config.num_env_steps=800", "--config.warmup_steps=200",
               "--allow_config_change")
     assert os.path.exists(RunPaths(workdir).done)
+    assert os.path.exists(RunPaths(workdir).first_reward)
     changes = [json.loads(line) for line in open(RunPaths(workdir).config_changes)]
     assert changes[0]["changed"] == {"num_env_steps": [400, 800]}
 

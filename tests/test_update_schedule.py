@@ -38,9 +38,9 @@ def trainer(workdir: str, schedule: str = "blocks", **fields: float) -> train.Tr
     c.update(fields)
     c.keep_checkpoints, c.num_threads, c.log_to_console = 10, 1, False
     validate(c)
-    paths, lock = prepare_workdir(c, workdir, allow_config_change=True)
+    paths, lock, changed = prepare_workdir(c, workdir, allow_config_change=True)
     lock.close()
-    return train.Trainer(c, paths)
+    return train.Trainer(c, paths, changed)
 
 
 def updates_by_env_step(t: train.Trainer) -> list[int]:
