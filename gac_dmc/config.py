@@ -27,6 +27,7 @@ def require_config_file(flag: str, value: str) -> None:
     """A --config=<file>[:<arg>] that is missing, does not run as Python or defines no
     get_config ends in one line, before ml_collections loads it with a traceback or a deferred
     error at first use."""
+    import importlib.machinery
     import importlib.util
 
     path = value.partition(":")[0]
