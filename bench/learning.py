@@ -78,17 +78,12 @@ _POLL_SECONDS = 60.0
 def overrides() -> tuple[str, ...]:
     """--override's values, with the precision made explicit where the config leaves it to the
     hardware (agent.bf16 None): bf16 where this machine runs it natively, else fp32."""
-    import importlib.util
-
     from gac_dmc.device import native_bf16, resolve_device
 
     if any(o.startswith("--config.agent.bf16=") for o in _EXTRA.value):
         return tuple(_EXTRA.value)
-    require_config_file("config", _CONFIG.value)
-    path, _, arg = _CONFIG.value.partition(":")
-    spec = importlib.util.spec_from_file_location("bench_config", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = require_config_file("config", _CONFIG.value)
+    arg = _CONFIG.value.partition(":")[2]
     config = module.get_config(arg) if arg else module.get_config()
     if config.agent.bf16 is not None:
         return tuple(_EXTRA.value)

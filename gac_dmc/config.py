@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import types
 from typing import Any
 
 import ml_collections
@@ -23,10 +24,10 @@ class ConfigError(ValueError):
     """A configuration value that cannot work; its message is one line saying what to change."""
 
 
-def require_config_file(flag: str, value: str) -> None:
-    """A --config=<file>[:<arg>] that is missing, does not run as Python or defines no
-    get_config ends in one line, before ml_collections loads it with a traceback or a deferred
-    error at first use."""
+def require_config_file(flag: str, value: str) -> types.ModuleType:
+    """The module of a --config=<file>[:<arg>]; one that is missing, does not run as Python or
+    defines no get_config ends in one line, before ml_collections loads it with a traceback or a
+    deferred error at first use."""
     import importlib.machinery
     import importlib.util
 
@@ -49,6 +50,7 @@ def require_config_file(flag: str, value: str) -> None:
     if not callable(getattr(module, "get_config", None)):
         raise ConfigError(f"--{flag}={value}: {path} defines no get_config(); a config file is "
                           "Python defining get_config(), like configs/walker.py")
+    return module
 
 
 def simba_sac_settings(c: ml_collections.ConfigDict) -> ml_collections.ConfigDict:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import collections
 import csv
+import math
 import os
 from typing import Iterable
 
@@ -142,18 +143,34 @@ def read_anchors(path: str) -> Anchors:
     from gac_dmc.results import ResultsError
 
     anchors: Anchors = {}
-    with open(path, newline="") as f:
-        reader = csv.DictReader(f)
-        missing = [c for c in ANCHOR_COLUMNS if c not in (reader.fieldnames or ())]
-        if missing:
-            raise ResultsError(f"{path} is not a file of published returns: it lacks the columns "
-                               f"{', '.join(missing)} (see ../shared/anchors/dmc_returns.csv)")
-        for line, row in enumerate(reader, start=2):
-            try:
-                point = (int(row["env_steps"]), float(row["mean_return"]),
-                         float(row["std_return"]), int(row["n_seeds"]))
-            except (TypeError, ValueError) as e:
-                raise ResultsError(f"{path} line {line}: {e}; fix or remove the row") from None
-            by_agent = anchors.setdefault(published_task(row["task"]), {})
-            by_agent.setdefault(row["agent"], []).append(point)
+    try:
+        with open(path, newline="") as f:
+            reader = csv.DictReader(f)
+            missing = [c for c in ANCHOR_COLUMNS if c not in (reader.fieldnames or ())]
+            if missing:
+                raise ResultsError(f"{path} is not a file of published returns: it lacks the "
+                                   f"columns {', '.join(missing)} (see "
+                                   "../shared/anchors/dmc_returns.csv)")
+            for line, row in enumerate(reader, start=2):
+                by_agent = anchors.setdefault(published_task(row["task"]), {})
+                by_agent.setdefault(row["agent"], []).append(_anchor_point(path, line, row))
+    except (UnicodeDecodeError, csv.Error) as e:
+        raise ResultsError(f"{path} is not a CSV file of published returns ({e})") from None
     return anchors
+
+
+def _anchor_point(path: str, line: int, row: dict) -> tuple[int, float, float, int]:
+    """(env steps, mean, std, seeds) of one row; Welch's interval needs a finite mean, a finite
+    std >= 0 and at least 2 seeds."""
+    from gac_dmc.results import ResultsError
+
+    try:
+        steps, mean, std, seeds = (int(row["env_steps"]), float(row["mean_return"]),
+                                   float(row["std_return"]), int(row["n_seeds"]))
+    except (TypeError, ValueError) as e:
+        raise ResultsError(f"{path} line {line}: {e}; fix or remove the row") from None
+    if not (math.isfinite(mean) and math.isfinite(std) and std >= 0 and seeds >= 2):
+        raise ResultsError(f"{path} line {line}: a published mean and std must be finite, the "
+                           f"std >= 0 and the seeds >= 2, got {mean}, {std} and {seeds}; fix or "
+                           "remove the row")
+    return steps, mean, std, seeds

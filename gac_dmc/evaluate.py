@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import shutil
 import signal
 import sys
 import time
@@ -318,6 +319,13 @@ def main(argv: list[str]) -> None:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
 
 
+def _remove_if_unscored(folder: str) -> None:
+    """A folder made for one score that never came, and what it held by then (a lock, a
+    half-rendered video's temporary file)."""
+    if not os.path.exists(os.path.join(folder, "scores.jsonl")):
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def _score_one(path: str, output_dir: str | None) -> None:
     """Scores one policy checkpoint; with output_dir, under its lock, appends the score (a step
     it has not scored) and writes the video there."""
@@ -330,7 +338,9 @@ def _score_one(path: str, output_dir: str | None) -> None:
     step = int(os.path.basename(path)) if os.path.basename(path).isdigit() else 0
     with contextlib.ExitStack() as stack:
         if output_dir:
-            os.makedirs(output_dir, exist_ok=True)
+            if not os.path.exists(output_dir):  # made here: a scoring that fails takes it away
+                os.makedirs(output_dir)
+                stack.callback(_remove_if_unscored, output_dir)
             stack.enter_context(acquire_lock(os.path.join(output_dir, "evaluator.lock"),
                                              holder="evaluator"))
             scores = os.path.join(output_dir, "scores.jsonl")

@@ -62,8 +62,7 @@ class Diverged(RuntimeError):
 class Trainer:
     """Owns one run: environment, agent, replay, checkpoints and metrics, and the training loop."""
 
-    def __init__(self, config: ConfigDict, paths: RunPaths,
-                 config_change: dict[str, list] | None = None):
+    def __init__(self, config: ConfigDict, paths: RunPaths, config_change: dict[str, list]):
         import torch
 
         from gac_dmc import rng
@@ -73,7 +72,7 @@ class Trainer:
         from gac_dmc.replay import ReplayBuffer
 
         self.config, self.paths = config, paths
-        self.config_change = config_change or {}  # allowed by --allow_config_change
+        self.config_change = config_change  # allowed by --allow_config_change; {} for none
         # Auto leaves a core for the env, the evaluator and the OS: oversubscribed torch threads
         # slow a run several-fold.
         threads = config.num_threads or max(1, min(4, len(os.sched_getaffinity(0)) - 1))

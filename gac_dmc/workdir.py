@@ -187,10 +187,14 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool
     paths = RunPaths(os.path.abspath(workdir))
     parent = os.path.dirname(paths.root)
     while parent != os.path.dirname(parent):
-        if os.path.isfile(RunPaths(parent).config) and os.path.isfile(RunPaths(parent).lock):
+        if _is_run_folder(parent):
             raise ConfigError(f"workdir {workdir} is inside the run folder {parent}, where no "
                               "tool would find it; choose a folder outside it")
         parent = os.path.dirname(parent)
+    below = None if os.path.exists(paths.config) else _run_folder_below(paths.root)
+    if below:
+        raise ConfigError(f"workdir {workdir} holds the run folder {below}: a run there would hide "
+                          "it from the sweep, status and plots; choose a folder of its own")
     try:
         os.makedirs(paths.root, exist_ok=True)
         lock = acquire_lock(paths.lock)
@@ -205,6 +209,26 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool
     if not changed:
         write_json_atomic(paths.config, config_to_dict(config))
     return paths, lock, changed
+
+
+def _is_run_folder(folder: str) -> bool:
+    paths = RunPaths(folder)
+    return os.path.isfile(paths.config) and os.path.isfile(paths.lock)
+
+
+def _run_folder_below(folder: str, depth: int = 3) -> str | None:
+    """A run folder up to `depth` levels below `folder` (a sweep's <task>/<agent>/seed<s>)."""
+    try:
+        entries = [e.path for e in os.scandir(folder) if e.is_dir(follow_symlinks=False)]
+    except OSError:
+        return None
+    for entry in sorted(entries):
+        if _is_run_folder(entry):
+            return entry
+        found = _run_folder_below(entry, depth - 1) if depth > 1 else None
+        if found:
+            return found
+    return None
 
 
 def record_config_change(paths: RunPaths, config: Any, changed: dict[str, list]) -> None:

@@ -125,6 +125,11 @@ def eval_flag_words(eval_flags: str) -> list[str]:
 def check_eval_flags(eval_flags: str, words: list[str]) -> None:
     """The evaluators' flags (`words` of eval_flags) checked by the evaluator itself, before any
     job starts: a bad one would otherwise end each job only after its trainer had run to the end."""
+    taken = [w for w in words if w.lstrip("-").partition("=")[0] in
+             ("workdir", "checkpoint", "output_dir", "wait_for_run", "once")]
+    if taken:
+        raise ConfigError(f"--eval_flags={eval_flags!r}: {taken[0]} is the sweep's to set (each "
+                          "job's evaluator follows its own run folder); drop it")
     proc = subprocess.run([sys.executable, "-m", "gac_dmc.evaluate", *words, "--wait_for_run",
                            "--check_flags"], capture_output=True, text=True)
     if proc.returncode:

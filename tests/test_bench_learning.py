@@ -222,11 +222,12 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode != 0 and "Traceback" not in proc.stderr
     assert "is not a results CSV" in proc.stderr.strip().splitlines()[-1]
-    proc = subprocess.run([*command, f"--anchors={csv_path}"], capture_output=True, text=True,
-                          cwd=REPO, timeout=HANG_GUARD_S)
-    assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
-        f"bench/learning.py: error: {csv_path} is not a file of published returns: it lacks the "
-        "columns mean_return, std_return, n_seeds (see ../shared/anchors/dmc_returns.csv)"]
+    for mode in ("--table_only", "--dry_run"):  # before any grid runs
+        proc = subprocess.run([*command[:2], *command[3:], mode, f"--anchors={csv_path}"],
+                              capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+        assert proc.returncode != 0 and proc.stdout == "" and proc.stderr.strip().splitlines() == [
+            f"bench/learning.py: error: {csv_path} is not a file of published returns: it lacks "
+            "the columns mean_return, std_return, n_seeds (see ../shared/anchors/dmc_returns.csv)"]
 
 
 def test_an_anchors_file_with_a_bad_value_names_its_line(tmp_path):
@@ -240,9 +241,15 @@ def test_an_anchors_file_with_a_bad_value_names_its_line(tmp_path):
     with pytest.raises(ResultsError, match=f"^{path} line 3: could not convert string to "
                                                    "float: 'n/a'; fix or remove the row$"):
         read_anchors(str(path))
+    path.write_text(path.read_text().replace("n/a,80.2,10", "400.0,80.2,1"))
+    with pytest.raises(ResultsError, match=r"line 3: .* the seeds >= 2, got 400.0, 80.2 and 1"):
+        read_anchors(str(path))
     path.write_text(path.read_text().splitlines(keepends=True)[0] +
                     "simba,sac,walker-run,100000,457.5,80.2,10\n")
     assert read_anchors(str(path)) == {"walker-run": {"sac": [(100000, 457.5, 80.2, 10)]}}
+    path.write_bytes(b"task,agent\n\xff\xfe\n")
+    with pytest.raises(ResultsError, match="is not a CSV file of published returns"):
+        read_anchors(str(path))
 
 
 @pytest.mark.slow

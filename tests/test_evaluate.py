@@ -227,7 +227,7 @@ def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot render offscreen with MUJOCO_GL='glfw'" in lines[0]
-    assert not os.path.exists(f"{tmp_path}/x/videos/0.mp4")
+    assert not os.path.exists(f"{tmp_path}/x")  # made for the score, and taken away with it
 
 
 @pytest.mark.parametrize("flags, message", [

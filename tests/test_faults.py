@@ -353,6 +353,12 @@ def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
         f"gac_dmc.train: error: workdir {outer}/eval/run is inside the run folder {outer}, where "
         "no tool would find it; choose a folder outside it")
     assert sorted(os.listdir(outer)) == ["config.json", "trainer.lock"]
+    proc = subprocess.run(train_command(str(tmp_path)), capture_output=True, text=True,
+                          cwd=REPO, timeout=HANG_GUARD_S)
+    assert proc.returncode != 0 and proc.stderr.strip() == (
+        f"gac_dmc.train: error: workdir {tmp_path} holds the run folder {outer}: a run there "
+        "would hide it from the sweep, status and plots; choose a folder of its own")
+    assert not (tmp_path / "config.json").exists()
     (tmp_path / "empty" / "policy").mkdir(parents=True)
     proc = run_evaluate(f"--workdir={tmp_path / 'empty'}", "--once", check=False)
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [

@@ -86,6 +86,8 @@ def test_bad_sweep_input_is_one_line(tmp_path):
             (("--executor=slurm", "--dry_run", "--sbatch=comment=mine"),
              "--sbatch=comment=... is taken"),
             (("--max_parallel=-1",), "flag --max_parallel=-1: -1 is not a positive integer"),
+            (("--eval_flags=--checkpoint=x/policy/0",), "--checkpoint=x/policy/0 is the sweep's "
+                                                         "to set"),
             (("--executor=slurm", "--dry_run", "--mem_gb=-4"), "--mem_gb must be positive"),
             (("--config.updates_per_env_step=inf",),
              "config.updates_per_env_step must be a finite number, got inf")):

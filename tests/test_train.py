@@ -89,12 +89,13 @@ def test_resume_with_another_config_is_refused_unless_allowed(tmp_path):
     assert proc.returncode != 0 and "full checkpoint 400 does not fit" in proc.stderr
     assert open(RunPaths(workdir).config).read() == saved
     assert not os.path.exists(RunPaths(workdir).config_changes)
-    # A metrics folder deleted by hand comes back, first-reward record included.
+    # A metrics folder deleted by hand comes back, first-reward record included (from the replay).
+    first = json.load(open(RunPaths(workdir).first_reward))
     shutil.rmtree(os.path.dirname(RunPaths(workdir).first_reward))
     run_train(workdir, "--config.num_env_steps=800", "--config.warmup_steps=200",
               "--allow_config_change")
     assert os.path.exists(RunPaths(workdir).done)
-    assert os.path.exists(RunPaths(workdir).first_reward)
+    assert json.load(open(RunPaths(workdir).first_reward))["env_steps"] == first["env_steps"]
     changes = [json.loads(line) for line in open(RunPaths(workdir).config_changes)]
     assert changes[0]["changed"] == {"num_env_steps": [400, 800]}
 
