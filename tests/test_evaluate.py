@@ -202,7 +202,7 @@ def test_ctrl_c_mid_video_is_one_line_and_leaves_no_partial_video(tiny_run, tmp_
     assert err.strip().splitlines() == [
         "gac_dmc.evaluate: stopped by SIGINT (Ctrl-C); what it wrote is whole; the same command "
         "goes on from there"]
-    assert os.listdir(out / "videos") == [] and not (out / "scores.jsonl").exists()
+    assert not out.exists()  # made for this score, and taken away with it
 
 
 def _top_level_atoms(path: str) -> list[str]:
