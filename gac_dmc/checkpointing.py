@@ -263,14 +263,17 @@ def requested_steps(directory: str, step: int | None, kind: str) -> list[int]:
     return [step]
 
 
-def restore_path(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Reads one checkpoint folder, from any store or copied from elsewhere, without pickle."""
-    ocp = _ocp()
-    path = os.path.abspath(path)
+def read_metadata(path: str) -> dict[str, Any]:
+    """The metadata saved with a checkpoint folder (env step, kind, config), without its arrays."""
+    return _read_meta(os.path.abspath(path))["metadata"]
+
+
+def _read_meta(path: str) -> dict[str, Any]:
     if not os.path.isdir(path):
         raise CheckpointError(f"no checkpoint folder at {path}")
     if not os.path.isdir(os.path.join(path, "meta")):
         raise CheckpointError(f"{path} is not a gac_dmc checkpoint (no meta item)")
+    ocp = _ocp()
     try:
         meta = ocp.Checkpointer(ocp.JsonCheckpointHandler()).restore(os.path.join(path, "meta"))
     except Exception as e:  # orbax raises many types for unreadable files
@@ -284,6 +287,14 @@ def restore_path(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
             "wrote it")
     if meta["format_version"] >= 2 and meta.get("crc32") != _json_crc32(meta):
         raise CheckpointError(f"{path} is corrupt: meta fails its checksum")
+    return meta
+
+
+def restore_path(path: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Reads one checkpoint folder, from any store or copied from elsewhere, without pickle."""
+    path = os.path.abspath(path)
+    meta = _read_meta(path)
+    ocp = _ocp()
     arrays: dict[str, np.ndarray] = {}
     if os.path.isdir(os.path.join(path, "arrays")):
         try:

@@ -226,12 +226,6 @@ def _read_by_the_agent(config: ml_collections.ConfigDict,
 
 def validate(config: ml_collections.ConfigDict) -> None:
     """Reject values that cannot work before any file is written or any environment is built."""
-    from gac_dmc.envs import suite_task  # dm_control import is slow; only needed here
-
-    try:
-        suite_task(config.task)
-    except ValueError as e:
-        raise ConfigError(str(e)) from None
     if config.agent.name not in AGENTS:
         raise ConfigError(
             f"unknown agent {config.agent.name!r}; valid agents: {', '.join(sorted(AGENTS))}")
@@ -313,6 +307,12 @@ def validate(config: ml_collections.ConfigDict) -> None:
     if config.num_threads < 0:
         raise ConfigError(f"config.num_threads must be >= 0 (0 = auto), got {config.num_threads}")
     _read_by_the_agent(config, defaults)
+    from gac_dmc.envs import suite_task  # last: importing dm_control takes a second
+
+    try:
+        suite_task(config.task)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
 
 
 def read_saved(path: str) -> dict:

@@ -126,10 +126,12 @@ def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, wid
 def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, Any]:
     """Scores one checkpoint: a row of return statistics, and the first episode as mp4."""
     import numpy as np
+    import torch
 
     from gac_dmc.envs import check_observation_size, make_env
     from gac_dmc.video import Mp4Writer, set_render_quality
 
+    torch.set_num_threads(1)  # acting with one small MLP gains nothing from more; the trainer does
     start = time.time()
     agent, meta = load_policy(path)
     config = meta["config"]
@@ -278,11 +280,8 @@ def main(argv: list[str]) -> None:
         select_mujoco_gl()
     except GLConfigError as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
-    import torch
-
     from gac_dmc.config import ConfigError
 
-    torch.set_num_threads(1)  # acting with one small MLP gains nothing from more; the trainer does
     try:
         if _CHECKPOINT.value and _CHECKPOINT.value.isdigit() and not os.path.exists(
                 _CHECKPOINT.value):
@@ -331,11 +330,20 @@ def _score_one(path: str, output_dir: str | None) -> None:
     it has not scored) and writes the video there."""
     import json
 
-    from gac_dmc.checkpointing import CheckpointError
+    from gac_dmc.checkpointing import CheckpointError, read_metadata
     from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
 
     path = os.path.abspath(path)
-    step = int(os.path.basename(path)) if os.path.basename(path).isdigit() else 0
+    try:  # the step it was saved at: a copied folder may have any name
+        meta = read_metadata(path)
+    except CheckpointError as e:
+        raise EvalError(f"cannot score {path}: {e}") from e
+    if meta.get("kind") == "full":
+        raise EvalError(f"{path} is a full checkpoint; --checkpoint takes a policy checkpoint, "
+                        f"e.g. <run>/policy/{meta.get('env_steps')}")
+    step = meta.get("env_steps")
+    if not isinstance(step, int):
+        raise EvalError(f"cannot score {path}: its metadata holds no env step")
     with contextlib.ExitStack() as stack:
         if output_dir:
             if not os.path.exists(output_dir):  # made here: a scoring that fails takes it away

@@ -1,5 +1,6 @@
 """Test hook: with `GAC_DMC_KILL_AT=<point>` the trainer or evaluator SIGKILLs itself at that point
-(`<point>@TERM`: sends itself SIGTERM there, which its handler acts on as on any other).
+(`<point>@TERM` or `<point>@INT`: sends itself SIGTERM or SIGINT there, which its handler acts on
+as on any other).
 
 Fault tests then kill at the same moment on a busy machine as on an idle one. The points are listed
 in WORKSPACE.md. Unset (every real run), `ARMED` is False and a kill point is one comparison.
@@ -15,7 +16,7 @@ ARMED = bool(_POINT)
 
 
 def kill_at(*parts: object) -> None:
-    """Dies as `kill -9` would, with no cleanup (or, armed with @TERM, gets the SIGTERM of a
-    `kill`), when `parts` joined by ':' name the armed point."""
+    """Dies as `kill -9` would, with no cleanup (or, armed with @TERM or @INT, gets the signal of
+    a `kill` or a Ctrl-C), when `parts` joined by ':' name the armed point."""
     if ARMED and ":".join(map(str, parts)) == _POINT:
-        os.kill(os.getpid(), signal.SIGTERM if _SIGNAL == "TERM" else signal.SIGKILL)
+        os.kill(os.getpid(), getattr(signal, f"SIG{_SIGNAL}") if _SIGNAL else signal.SIGKILL)

@@ -59,10 +59,28 @@ class Diverged(RuntimeError):
     """A loss or parameter became NaN or infinite; nothing non-finite is checkpointed."""
 
 
+class StopRequest:
+    """The first SIGTERM or SIGINT, acted on between agent steps. Installed when the trainer
+    starts, so that one arriving while it builds and restores is not lost either (a
+    KeyboardInterrupt raised inside a gc callback would be printed and dropped)."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+
+    def install(self) -> None:
+        for s in (signal.SIGTERM, signal.SIGINT):
+            signal.signal(s, self._record)
+
+    def _record(self, signum: int, _frame) -> None:
+        if self.signum is None:  # a second signal changes nothing
+            self.signum = signum
+
+
 class Trainer:
     """Owns one run: environment, agent, replay, checkpoints and metrics, and the training loop."""
 
-    def __init__(self, config: ConfigDict, paths: RunPaths, config_change: dict[str, list]):
+    def __init__(self, config: ConfigDict, paths: RunPaths, config_change: dict[str, list],
+                 stop: StopRequest | None = None):
         import torch
 
         from gac_dmc import rng
@@ -73,6 +91,7 @@ class Trainer:
 
         self.config, self.paths = config, paths
         self.config_change = config_change  # allowed by --allow_config_change; {} for none
+        self.stop = stop or StopRequest()  # main's, installed; tests that make a Trainer: none
         # Auto leaves a core for the env, the evaluator and the OS: oversubscribed torch threads
         # slow a run several-fold.
         threads = config.num_threads or max(1, min(4, len(os.sched_getaffinity(0)) - 1))
@@ -80,6 +99,7 @@ class Trainer:
         device = resolve_device(config.device)
         rng.seed_global_rngs(config.seed)
         self.env = make_env(config.task, config.seed, config.action_repeat)
+        kill_at("start")
         obs_dim = self.env.observation_spec().shape[0]
         act_dim = self.env.action_spec().shape[0]
         self.agent = make_agent(config.agent, obs_dim, act_dim, device=device, seed=config.seed)
@@ -99,7 +119,6 @@ class Trainer:
         # The file is the whole state, kept out of checkpoints: `restore` drops one recorded
         # after the step it resumes from, and the run records its own first reward again.
         self._first_reward_seen = os.path.exists(paths.first_reward)
-        self._stop_signal: int | None = None
 
     # ---- checkpoints -------------------------------------------------------------------------
     def _finite(self, agent_tree: dict[str, Any]) -> dict[str, Any]:
@@ -342,15 +361,11 @@ class Trainer:
             self._update(loop["env_steps"] - (loop["deferred_steps"] - 1) * repeat)
             loop["deferred_steps"] -= 1
 
-    def _on_signal(self, signum: int, _frame) -> None:
-        self._stop_signal = signum  # acted on between agent steps; a second signal changes nothing
-
     def run(self) -> int:
         """Trains to num_env_steps; returns the exit code (0, or 128 + signal when interrupted)."""
         from gac_dmc.metrics import MetricsWriter
 
         c = self.config
-        previous = {s: signal.signal(s, self._on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
         try:
             # restore may record the first reward before MetricsWriter makes the folder
             os.makedirs(os.path.dirname(self.paths.first_reward), exist_ok=True)
@@ -363,7 +378,7 @@ class Trainer:
             self._clock_steps = start
             if start == 0:
                 self.save_policy()  # the untrained policy: learning curves start at step 0
-            while self.loop["env_steps"] < c.num_env_steps and self._stop_signal is None:
+            while self.loop["env_steps"] < c.num_env_steps and self.stop.signum is None:
                 self._agent_step()
                 step = self.loop["env_steps"]
                 if step % c.eval_interval == 0 or step == c.num_env_steps:
@@ -371,20 +386,18 @@ class Trainer:
                 if step % c.checkpoint_interval == 0 or step == c.num_env_steps:
                     self.save_full()
                 kill_at("step", step)
-            if self._stop_signal is not None:
-                if self.loop["env_steps"] not in self.full_store.steps():
+            if self.stop.signum is not None:
+                if self.loop["env_steps"] not in (0, *self.full_store.steps()):
                     self.save_full()
-                self._log(f"stopped by signal {self._stop_signal} at env step "
+                self._log(f"stopped by signal {self.stop.signum} at env step "
                           f"{self.loop['env_steps']}; rerun the same command to resume")
-                return 128 + self._stop_signal
+                return 128 + self.stop.signum
             write_json_atomic(self.paths.done, {
                 "env_steps": self.loop["env_steps"],
                 "finished_at": datetime.datetime.now(datetime.timezone.utc).isoformat()})
             self._log(f"done: {self.loop['env_steps']} env steps")
             return 0
         finally:
-            for s, handler in previous.items():
-                signal.signal(s, handler)
             if hasattr(self, "metrics"):
                 self.metrics.close()
             self.full_store.close()
@@ -395,6 +408,8 @@ class Trainer:
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         sys.exit(f"gac_dmc.train: error: unexpected arguments {argv[1:]}; use --flag=value")
+    stop = StopRequest()
+    stop.install()
     logging.set_verbosity(logging.WARNING)  # library INFO lines would bury the progress lines
     try:
         select_mujoco_gl()
@@ -424,7 +439,7 @@ def main(argv: list[str]) -> None:
     with contextlib.suppress(FileNotFoundError):
         os.remove(paths.failed)  # an earlier start's; this one may get further
     try:
-        sys.exit(Trainer(config, paths, changed).run())
+        sys.exit(Trainer(config, paths, changed, stop).run())
     except (Diverged, IncompatibleCheckpoint, RowsError, LinkInRunFolder) as e:
         fail(paths, f"gac_dmc.train: error: {e}")
     except (CheckpointWriteError, OSError) as e:

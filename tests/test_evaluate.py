@@ -175,15 +175,21 @@ def test_video_of_one_checkpoint_by_path(tiny_run, tmp_path):
     assert not [n for n in os.listdir(os.path.join(out, "videos")) if "tmp" in n]
     atoms = _top_level_atoms(os.path.join(out, "videos", "800.mp4"))
     assert atoms.index("moov") < atoms.index("mdat")  # faststart: streams in a browser
-    # Scored there already: refused before any episode, the video and the row left as they are.
+    # Scored there already, also as a copy under another name (the step is the one it was saved
+    # at): refused before any episode, the video and the row left as they are.
     video = os.stat(os.path.join(out, "videos", "800.mp4"))
-    again = run_evaluate(f"--checkpoint={tiny_run}/policy/800", f"--output_dir={out}",
+    shutil.copytree(f"{tiny_run}/policy/800", tmp_path / "best")
+    again = run_evaluate(f"--checkpoint={tmp_path}/best", f"--output_dir={out}",
                          "--video_every=1", check=False)
     assert again.returncode != 0 and again.stderr.strip().splitlines() == [
         f"gac_dmc.evaluate: error: {out}/scores.jsonl already holds a score of step 800; pass "
         "another --output_dir"]
     assert os.stat(os.path.join(out, "videos", "800.mp4")).st_mtime_ns == video.st_mtime_ns
     assert [r["step"] for r in read_rows(os.path.join(out, "scores.jsonl"))] == [800]
+    full = run_evaluate(f"--checkpoint={tiny_run}/checkpoints/1200", check=False)
+    assert full.returncode != 0 and full.stderr.strip().splitlines() == [
+        f"gac_dmc.evaluate: error: {tiny_run}/checkpoints/1200 is a full checkpoint; --checkpoint "
+        "takes a policy checkpoint, e.g. <run>/policy/1200"]
 
 
 def test_ctrl_c_mid_video_is_one_line_and_leaves_no_partial_video(tiny_run, tmp_path):

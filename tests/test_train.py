@@ -149,6 +149,14 @@ def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tiny_run
     assert "resumed from full checkpoint at env step 800" in proc.stdout
     assert "stopped by signal 15 at env step 900" in proc.stdout
     assert max(CheckpointStore(paths.checkpoints, read_only=True).steps()) == 900
+    if not schedule:  # Ctrl-C while it starts: kept until it has restored, then nothing to save
+        proc = subprocess.run(train_command(workdir), cwd=REPO, capture_output=True, text=True,
+                              timeout=HANG_GUARD_S,
+                              env={**os.environ, "GAC_DMC_KILL_AT": "start@INT"})
+        assert proc.returncode == 128 + signal.SIGINT and not proc.stderr, proc.stderr[-3000:]
+        assert proc.stdout.strip().splitlines()[-1].endswith(
+            "] stopped by signal 2 at env step 900; rerun the same command to resume")
+        assert max(CheckpointStore(paths.checkpoints, read_only=True).steps()) == 900
 
     run_train(workdir, *schedule)
     expected_tree, expected_rows = _final_state(reference)

@@ -26,7 +26,8 @@ def _keep_torch_threads():
     torch.set_num_threads(threads)
 
 
-def trainer(workdir: str, schedule: str = "blocks", **fields: float) -> train.Trainer:
+def trainer(workdir: str, schedule: str = "blocks", stop: train.StopRequest | None = None,
+            **fields: float) -> train.Trainer:
     """A tiny walker-walk GAC trainer, with a reset every 400 env steps to be replayed in order."""
     c = base_config("walker-walk")
     c.agent.hidden_dims, c.agent.bf16, c.batch_size = (32, 32), False, 32
@@ -40,7 +41,7 @@ def trainer(workdir: str, schedule: str = "blocks", **fields: float) -> train.Tr
     validate(c)
     paths, lock, changed = prepare_workdir(c, workdir, allow_config_change=True)
     lock.close()
-    return train.Trainer(c, paths, changed)
+    return train.Trainer(c, paths, changed, stop)
 
 
 def updates_by_env_step(t: train.Trainer) -> list[int]:
@@ -68,10 +69,21 @@ def test_blocks_update_only_at_block_ends_and_as_often_as_interleaved(tmp_path):
 
 def _stop_at(step: int):
     """A kill_at hook that sends this process SIGTERM at env step `step`, as a scheduler would."""
-    def hook(point: str, value: int) -> None:
-        if point == "step" and value == step:
+    def hook(*parts: object) -> None:
+        if parts == ("step", step):
             os.kill(os.getpid(), signal.SIGTERM)
     return hook
+
+
+@pytest.fixture
+def stop():
+    """A StopRequest installed as the trainer's main installs it; the previous handlers after."""
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    request = train.StopRequest()
+    request.install()
+    yield request
+    for s, handler in previous.items():
+        signal.signal(s, handler)
 
 
 def _final(workdir: str) -> tuple[dict, list[dict]]:
@@ -82,13 +94,13 @@ def _final(workdir: str) -> tuple[dict, list[dict]]:
     return tree, rows
 
 
-def test_a_run_stopped_mid_block_resumes_bit_identically(tmp_path, monkeypatch):
+def test_a_run_stopped_mid_block_resumes_bit_identically(tmp_path, monkeypatch, stop):
     reference = str(tmp_path / "reference")
     assert trainer(reference).run() == 0
 
     workdir = str(tmp_path / "stopped")
     monkeypatch.setattr(train, "kill_at", _stop_at(600))
-    assert trainer(workdir).run() == 128 + signal.SIGTERM
+    assert trainer(workdir, stop=stop).run() == 128 + signal.SIGTERM
     tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(600)
     assert tree["loop"]["deferred_steps"] == 50  # env steps 502..600 wait for the block's end
     monkeypatch.undo()
@@ -100,10 +112,11 @@ def test_a_run_stopped_mid_block_resumes_bit_identically(tmp_path, monkeypatch):
     assert rows == expected_rows and [r["step"] for r in rows] == [1000]
 
 
-def test_a_checkpoint_inside_a_block_refuses_the_interleaved_schedule(tmp_path, monkeypatch):
+def test_a_checkpoint_inside_a_block_refuses_the_interleaved_schedule(tmp_path, monkeypatch,
+                                                                      stop):
     workdir = str(tmp_path / "run")
     monkeypatch.setattr(train, "kill_at", _stop_at(600))
-    assert trainer(workdir).run() == 128 + signal.SIGTERM
+    assert trainer(workdir, stop=stop).run() == 128 + signal.SIGTERM
     monkeypatch.undo()
     with pytest.raises(IncompatibleCheckpoint, match="inside an update block"):
         trainer(workdir, "interleaved").run()
