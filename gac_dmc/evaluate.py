@@ -226,6 +226,7 @@ class Evaluator:
                   f"({row['eval_seconds']:.1f} s)", flush=True)
 
     def run(self, once: bool, poll_seconds: float) -> None:
+        reported = None
         while True:
             done = os.path.exists(self.paths.done)  # read before listing: then the list is final
             steps = finalized_steps(self.paths.policy)
@@ -234,8 +235,21 @@ class Evaluator:
                     self.score(step, index)
             if once or done:
                 break
+            failed = os.path.exists(self.paths.failed)
+            reported = self._report_failure(reported) if failed else None
             time.sleep(poll_seconds)
         self.writer.close()
+
+    def _report_failure(self, reported: str | None) -> str:
+        """Says once that the trainer stopped with an error, and goes on following: rerunning
+        the trainer's command resumes the run, and this scores the rest."""
+        from gac_dmc.run_status import recorded_error
+
+        error = recorded_error(self.paths.failed)
+        if error != reported:
+            print(f"the trainer stopped with an error; every checkpoint it saved is scored, and "
+                  f"this waits for the trainer to be rerun (Ctrl-C stops it): {error}", flush=True)
+        return error
 
 
 _RERUN = "then rerun: what is in scores.jsonl stays, the rest is scored then"

@@ -126,8 +126,11 @@ def main(argv: list[str]) -> None:
             sys.exit(f"gac_dmc.plot: error: no curves of {', '.join(absent)} in "
                      f"{', '.join(paths)}; it has {', '.join(sorted(groups)) or 'none'}")
         groups = {t: groups[t] for t in _TASKS.value}
-    if not groups:
-        sys.exit(f"gac_dmc.plot: error: nothing to plot in {', '.join(paths)}")
+    if not any(points for labels in groups.values() for curves in labels.values()
+               for curve in curves for points in curve.values()):
+        sys.exit(f"gac_dmc.plot: error: nothing to plot in {', '.join(paths)}: no evaluation "
+                 "scores or training episodes yet (python -m gac_dmc.evaluate --workdir=<run> "
+                 "scores a run)")
     if _OUTPUT.value:
         output = _OUTPUT.value
     elif len(folders) == 1 and len(paths) == 1:

@@ -65,7 +65,7 @@ def run_status(workdir: str) -> RunStatus:
                      last_return=ok[-1]["return_mean"] if ok else None,
                      best_return=max((r["return_mean"] for r in ok), default=None),
                      scored=len(scored), policy_checkpoints=len(policy_steps),
-                     error=_failure(paths.failed) if state == "failed" else None)
+                     error=recorded_error(paths.failed) if state == "failed" else None)
 
 
 def _finished_steps(path: str) -> int:
@@ -81,7 +81,7 @@ def _finished_steps(path: str) -> int:
     return steps
 
 
-def _failure(path: str) -> str:
+def recorded_error(path: str) -> str:
     """The error a FAILED file records (written whole, but a person may have edited it)."""
     try:
         content = read_json(path)

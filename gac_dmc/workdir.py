@@ -133,12 +133,16 @@ def read_json(path: str) -> Any:
 
 
 class LockHeld(RuntimeError):
-    """Another live process holds the workdir."""
+    """Another live process holds the workdir, or a folder stands where its lock file goes."""
 
 
 def acquire_lock(path: str, holder: str = "trainer") -> IO:
     """An exclusive flock; the kernel drops it when its holder dies, so a crash never leaves it."""
-    handle = _open_no_follow(path, os.O_RDWR | os.O_CREAT, "r+")
+    try:
+        handle = _open_no_follow(path, os.O_RDWR | os.O_CREAT, "r+")
+    except IsADirectoryError:
+        raise LockHeld(f"{path} is a folder where the {holder}'s lock file goes; remove it, "
+                       "then rerun") from None
     try:
         fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

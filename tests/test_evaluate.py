@@ -131,6 +131,27 @@ def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path):
     assert [r["step"] for r in read_rows(RunPaths(workdir).eval_scores)] == [0, 400, 800, 1200]
 
 
+def test_following_a_failed_run_says_so_once_and_goes_on_when_it_is_rerun(tiny_run, tmp_path):
+    workdir = str(tmp_path / "failed")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    os.remove(paths.done)
+    with open(paths.failed, "w") as f:
+        json.dump({"error": "gac_dmc.train: error: planted", "failed_at": "then"}, f)
+    proc = subprocess.Popen(evaluate_command(f"--workdir={workdir}"), cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = [proc.stdout.readline() for _ in range(5)]
+    assert [line.split(":")[0] for line in lines[:4]] == [f"step {s}" for s in (0, 400, 800, 1200)]
+    assert lines[4] == ("the trainer stopped with an error; every checkpoint it saved is scored, "
+                        "and this waits for the trainer to be rerun (Ctrl-C stops it): "
+                        "gac_dmc.train: error: planted\n")
+    os.remove(paths.failed)  # as the rerun trainer does; it then finishes
+    with open(paths.done, "w") as f:
+        json.dump({"env_steps": 1200}, f)
+    out, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 0 and not out and not err, err
+
+
 def test_follow_mode_refuses_a_folder_that_is_not_a_run(tmp_path):
     """An empty or foreign folder would otherwise get an eval/ folder and a silent wait forever."""
     for folder in (tmp_path / "empty", tmp_path / "foreign"):
@@ -264,8 +285,15 @@ def test_bad_input_is_one_line(flags, message):
 
 
 def test_plot_and_comparison_report_write_their_files(run_copy, tmp_path):
-    run_evaluate(f"--workdir={run_copy}", "--once")
     out = str(tmp_path / "curves.png")
+    os.rename(RunPaths(run_copy).train_metrics, tmp_path / "train.jsonl")  # no episode, no score
+    proc = run_module("gac_dmc.plot", run_copy, f"--output={out}")
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
+        f"gac_dmc.plot: error: nothing to plot in {run_copy}: no evaluation scores or training "
+        "episodes yet (python -m gac_dmc.evaluate --workdir=<run> scores a run)"]
+    assert not os.path.exists(out)
+    os.rename(tmp_path / "train.jsonl", RunPaths(run_copy).train_metrics)
+    run_evaluate(f"--workdir={run_copy}", "--once")
     proc = run_module("gac_dmc.plot", run_copy, f"--output={out}")
     assert proc.returncode == 0, proc.stderr
     with open(out, "rb") as f:

@@ -19,7 +19,7 @@ from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, assert_same, run_evaluate
 from gac_dmc.checkpointing import CheckpointError, CheckpointStore, finalized_steps, restore_path
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.video import mp4_is_whole
-from gac_dmc.workdir import RunPaths
+from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock
 
 
 def final_state(workdir, step=1200):
@@ -456,6 +456,15 @@ def test_a_symlink_in_a_run_folder_is_never_written_through(tiny_run, tmp_path, 
     else:
         assert proc.returncode == 0, proc.stderr
         assert not os.path.lexists(link)
+
+
+def test_a_folder_where_a_lock_goes_is_one_line(tmp_path):
+    """A LockHeld, which the trainer and the evaluator end in one line, as for a second one."""
+    os.makedirs(tmp_path / "trainer.lock")
+    with pytest.raises(LockHeld) as e:
+        acquire_lock(str(tmp_path / "trainer.lock"))
+    assert str(e.value) == (f"{tmp_path}/trainer.lock is a folder where the trainer's lock file "
+                            "goes; remove it, then rerun")
 
 
 def _edit_meta(step_folder, edit):
