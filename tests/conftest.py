@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from ml_collections import ConfigDict
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -73,6 +74,45 @@ def config_file(name: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def tiny_config(fields: dict[str, Any] | None = None) -> ConfigDict:
+    """configs/walker.py with TINY's overrides and then `fields` ("agent.name": "td3"), for a
+    trainer run in this process: the run, not a subprocess's imports, is what a test pays for."""
+    from gac_dmc.config import base_config
+
+    c = base_config("walker-walk")
+    c.agent.hidden_dims, c.batch_size = (32, 32), 32
+    c.updates_per_env_step, c.warmup_steps, c.num_env_steps = 0.5, 400, 1200
+    c.eval_interval = c.checkpoint_interval = 400
+    c.num_threads = 1
+    c.update_from_flattened_dict(fields or {})
+    return c
+
+
+def train_here(workdir: str, config: ConfigDict, allow_config_change: bool = False) -> int:
+    """The trainer's main after its flags, in this process: its exit status, or the exception
+    (Diverged, IncompatibleCheckpoint) that main would turn into its one-line error."""
+    from gac_dmc.config import validate
+    from gac_dmc.train import Trainer
+    from gac_dmc.workdir import prepare_workdir
+
+    validate(config)
+    paths, lock, changed = prepare_workdir(config, workdir, allow_config_change)
+    try:
+        return Trainer(config, paths, changed).run()
+    finally:
+        lock.close()
+
+
+@pytest.fixture
+def keep_torch_threads():
+    """The trainer sets torch's thread count for the process; later tests get it back."""
+    import torch
+
+    threads = torch.get_num_threads()
+    yield
+    torch.set_num_threads(threads)
 
 
 def train_command(workdir: str, *overrides: str, config: str = "configs/walker.py") -> list[str]:

@@ -7,13 +7,16 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ACT, OBS, assert_same, batch, run_evaluate, run_train, tiny
+from conftest import (ACT, OBS, assert_same, batch, run_evaluate, run_train, tiny, tiny_config,
+                      train_here)
 from gac_dmc.agents import AGENTS, GAC, OAC, RRS, TD3, agent_class
 from gac_dmc.agents.gac import greedy_exploration
 from gac_dmc.agents.oac import optimistic_mean
 from gac_dmc.checkpointing import CheckpointStore, split_tree
+from gac_dmc.envs import make_env
 from gac_dmc.metrics import read_rows
 from gac_dmc.networks import Critic
+from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.workdir import RunPaths
 
 
@@ -347,21 +350,61 @@ def test_pi_e_weights_are_softmax_of_q_max_uniform_at_zero_argmax_when_large():
 
 
 # ---- the real trainer and evaluator --------------------------------------------------------------
-@pytest.mark.slow
-@pytest.mark.parametrize("name", ["td3", "oac", "rrs"])
-def test_baseline_trains_resumes_and_is_scored(tmp_path, name):
-    workdir = str(tmp_path / name)
-    run_train(workdir, f"--config.agent.name={name}", "--config.num_env_steps=800")
-    os.remove(RunPaths(workdir).done)
-    proc = run_train(workdir, f"--config.agent.name={name}", "--allow_config_change")
-    assert "resumed from full checkpoint at env step 800" in proc.stdout
-    paths = RunPaths(workdir)
+def assert_trained_and_resumed(name, paths):
+    """Policy checkpoints of every eval interval, and the redraw of RRS's head at the episode end
+    at 1000 env steps."""
     assert CheckpointStore(paths.policy, read_only=True).steps() == [0, 400, 800, 1200]
     assert "critic_loss" in read_rows(paths.train_metrics)[0]
-    if name == "rrs":  # the episode end at 1000 env steps redrew the head
+    if name == "rrs":
         tree, _ = CheckpointStore(paths.checkpoints, read_only=True).restore(1200)
         assert tree["agent"]["drawn_at"] == 1000
+
+
+def scored_return(path):
+    """The return of the evaluator's first episode of a policy checkpoint, acted as it acts (its
+    module's flags would clash with other programs' in this process)."""
+    agent, meta = load_policy(path)
+    env = make_env(meta["config"]["task"], EVAL_SEED_BASE, meta["config"]["action_repeat"])
+    time_step, total = env.reset(), 0.0
+    try:
+        while not time_step.last():
+            action, _ = agent.act(time_step.observation, "eval")
+            assert np.isfinite(action).all()
+            time_step = env.step(action)
+            total += float(time_step.reward)
+    finally:
+        env.close()
+    return total
+
+
+@pytest.mark.slow
+def test_a_baseline_trains_resumes_and_is_scored_by_the_programs(tmp_path):
+    """TD3 through the trainer and the evaluator; OAC and RRS run the same code in this process
+    below."""
+    workdir = str(tmp_path / "td3")
+    run_train(workdir, "--config.agent.name=td3", "--config.num_env_steps=800")
+    os.remove(RunPaths(workdir).done)
+    proc = run_train(workdir, "--config.agent.name=td3", "--allow_config_change")
+    assert "resumed from full checkpoint at env step 800" in proc.stdout
+    paths = RunPaths(workdir)
+    assert_trained_and_resumed("td3", paths)
     run_evaluate(f"--workdir={workdir}", "--once")
     rows = read_rows(paths.eval_scores)
     assert [r["step"] for r in rows] == [0, 400, 800, 1200]
     assert all(r["status"] == "ok" and math.isfinite(r["return_mean"]) for r in rows)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["oac", "rrs"])
+def test_baseline_trains_resumes_and_is_scored(tmp_path, capsys, keep_torch_threads, name):
+    """As the trainer's main runs it and the evaluator acts, in this process."""
+    workdir = str(tmp_path / name)
+    assert train_here(workdir, tiny_config({"agent.name": name, "num_env_steps": 800})) == 0
+    os.remove(RunPaths(workdir).done)
+    capsys.readouterr()
+    assert train_here(workdir, tiny_config({"agent.name": name}), allow_config_change=True) == 0
+    assert "resumed from full checkpoint at env step 800" in capsys.readouterr().out
+    paths = RunPaths(workdir)
+    assert_trained_and_resumed(name, paths)
+    for step in (0, 400, 800, 1200):
+        assert math.isfinite(scored_return(os.path.join(paths.policy, str(step))))

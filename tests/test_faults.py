@@ -15,11 +15,13 @@ import pytest
 import torch
 
 from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
-                      train_command)
+                      tiny_config, train_command, train_here)
 from gac_dmc.checkpointing import CheckpointError, CheckpointStore, finalized_steps, restore_path
-from gac_dmc.metrics import TIMING_KEYS, read_rows
+from gac_dmc.config import ConfigError, read_saved
+from gac_dmc.metrics import TIMING_KEYS, RowsError, read_rows, score_row_problem, truncate_rows
+from gac_dmc.train import Diverged
 from gac_dmc.video import mp4_is_whole
-from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock
+from gac_dmc.workdir import LockHeld, RunPaths, acquire_lock, prepare_workdir
 
 
 def final_state(workdir, step=1200):
@@ -209,30 +211,53 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
     assert mp4_is_whole(os.path.join(paths.eval_videos, "0.mp4"))
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("agent, steps, what", [
+# The config fields that make each agent diverge, and the first non-finite quantity it reports.
+DIVERGENCES = [
     # the first update broke the networks, and the checkpoints at 400 would have kept them
-    ("sac", (), "the actor's output became non-finite at env step 400"),
+    ({"agent.name": "sac"}, "the actor's output became non-finite at env step 400"),
     # a warm-up long enough for an episode: the ETA's timing on a copy diverges first, silently
-    ("gac", ("--config.warmup_steps=1100",), "pi_E's candidate score became inf at env step 1100"),
-    ("td3", (), "the critic's output became non-finite at env step 400"),
+    ({"agent.name": "gac", "warmup_steps": 1100},
+     "pi_E's candidate score became inf at env step 1100"),
+    ({"agent.name": "td3"}, "the critic's output became non-finite at env step 400"),
     # no save at 400 to look first: the next update's loss
-    ("td3", ("--config.eval_interval=1200", "--config.checkpoint_interval=1200"),
-     "critic_loss became nan at env step 402")])
-def test_divergence_stops_with_the_quantity_and_step_and_no_bad_checkpoint(tmp_path, agent, steps,
-                                                                          what):
-    workdir = str(tmp_path / "run")
-    proc = run_train(workdir, f"--config.agent.name={agent}", "--config.agent.critic_lr=1e12",
-                     "--config.agent.actor_lr=1e12", *steps, check=False)
-    assert proc.returncode == 1
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and f"{what};" in lines[0], lines
+    ({"agent.name": "td3", "eval_interval": 1200, "checkpoint_interval": 1200},
+     "critic_loss became nan at env step 402")]
+HUGE_LR = {"agent.critic_lr": 1e12, "agent.actor_lr": 1e12}
+
+
+def assert_saved_networks_finite(workdir):
+    """The checkpoints a diverged run did write are of finite networks."""
     paths = RunPaths(workdir)
-    assert json.load(open(paths.failed))["error"] == lines[0]
-    for folder in (paths.checkpoints, paths.policy):  # those written are of finite networks
+    for folder in (paths.checkpoints, paths.policy):
         for step in finalized_steps(folder):
             tree, _ = restore_path(os.path.join(folder, str(step)))
             assert all(np.isfinite(a).all() for a in arrays(tree))
+
+
+@pytest.mark.slow
+def test_divergence_stops_the_trainer_with_one_line_that_failed_keeps(tmp_path):
+    """The trainer's end of a divergence, for the first of DIVERGENCES; the others are caught in
+    this process below."""
+    fields, what = DIVERGENCES[0]
+    workdir = str(tmp_path / "run")
+    proc = run_train(workdir, *(f"--config.{k}={v}" for k, v in {**fields, **HUGE_LR}.items()),
+                     check=False)
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{what};" in lines[0], lines
+    assert json.load(open(RunPaths(workdir).failed))["error"] == lines[0]
+    assert_saved_networks_finite(workdir)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("fields, what", DIVERGENCES[1:])
+def test_divergence_names_the_quantity_and_step_and_writes_no_bad_checkpoint(
+        tmp_path, keep_torch_threads, fields, what):
+    workdir = str(tmp_path / "run")
+    with pytest.raises(Diverged) as diverged:
+        train_here(workdir, tiny_config({**fields, **HUGE_LR}))
+    assert f"{what};" in str(diverged.value)
+    assert_saved_networks_finite(workdir)
 
 
 @pytest.mark.slow
@@ -343,22 +368,6 @@ def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
     assert proc.returncode != 0
     assert proc.stderr.strip() == f"gac_dmc.train: error: cannot write to workdir {blocker}/run: " \
                                   "Not a directory"
-    outer = tmp_path / "outer"
-    outer.mkdir()
-    (outer / "config.json").write_text("{}")
-    (outer / "trainer.lock").write_text("")
-    proc = subprocess.run(train_command(str(outer / "eval" / "run")), capture_output=True,
-                          text=True, cwd=REPO, timeout=HANG_GUARD_S)
-    assert proc.returncode != 0 and proc.stderr.strip() == (
-        f"gac_dmc.train: error: workdir {outer}/eval/run is inside the run folder {outer}, where "
-        "no tool would find it; choose a folder outside it")
-    assert sorted(os.listdir(outer)) == ["config.json", "trainer.lock"]
-    proc = subprocess.run(train_command(str(tmp_path)), capture_output=True, text=True,
-                          cwd=REPO, timeout=HANG_GUARD_S)
-    assert proc.returncode != 0 and proc.stderr.strip() == (
-        f"gac_dmc.train: error: workdir {tmp_path} holds the run folder {outer}: a run there "
-        "would hide it from the sweep, status and plots; choose a folder of its own")
-    assert not (tmp_path / "config.json").exists()
     (tmp_path / "empty" / "policy").mkdir(parents=True)
     proc = run_evaluate(f"--workdir={tmp_path / 'empty'}", "--once", check=False)
     assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
@@ -367,17 +376,41 @@ def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
     assert not (tmp_path / "empty" / "eval").exists()
 
 
+def test_a_workdir_inside_or_around_a_run_folder_is_refused(tmp_path):
+    """What the trainer checks before it writes anything; its one line is the refusal above's."""
+    outer = tmp_path / "outer"
+    outer.mkdir()
+    (outer / "config.json").write_text("{}")
+    (outer / "trainer.lock").write_text("")
+    with pytest.raises(ConfigError) as inside:
+        prepare_workdir(tiny_config(), str(outer / "eval" / "run"), False)
+    assert str(inside.value) == (
+        f"workdir {outer}/eval/run is inside the run folder {outer}, where no tool would find it; "
+        "choose a folder outside it")
+    assert sorted(os.listdir(outer)) == ["config.json", "trainer.lock"]
+    with pytest.raises(ConfigError) as around:
+        prepare_workdir(tiny_config(), str(tmp_path), False)
+    assert str(around.value) == (
+        f"workdir {tmp_path} holds the run folder {outer}: a run there would hide it from the "
+        "sweep, status and plots; choose a folder of its own")
+    assert not (tmp_path / "config.json").exists()
+
+
 def _failed_score(step):
     return {"step": step, "status": "failed", "error": "planted", "evaluated_at": 0.0}
 
 
+# Lines that are no row, and what the readers say of each.
+BAD_LINES = [("GARBAGE", "not JSON"), ('{"foo": 1}', 'no env step ("step": None)'),
+             ("[1, 2]", "a JSON list, not an object")]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("bad", ["GARBAGE", '{"foo": 1}', "[1, 2]"])
-@pytest.mark.parametrize("program", ["train", "evaluate"])
+@pytest.mark.parametrize("program, bad", [("train", BAD_LINES[0][0]), ("evaluate", BAD_LINES[1][0])])
 def test_a_bad_line_in_a_metrics_file_is_one_line_and_loses_no_row(tiny_run, tmp_path, program,
                                                                    bad):
     """Neither the rows after a damaged line are dropped nor a traceback printed; the file stays
-    as it was, for the user to repair."""
+    as it was, for the user to repair. The other bad lines are read in this process below."""
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
     paths = RunPaths(workdir)
@@ -402,12 +435,30 @@ def test_a_bad_line_in_a_metrics_file_is_one_line_and_loses_no_row(tiny_run, tmp
     assert open(path).read() == content
 
 
+@pytest.mark.parametrize("bad, problem", BAD_LINES)
+def test_a_bad_line_stops_the_trainers_and_the_evaluators_reader_and_stays(tmp_path, bad,
+                                                                           problem):
+    """The trainer's resume truncates train.jsonl, the evaluator reads its scores: neither may
+    drop the rows after a damaged line or change the file."""
+    for path, read in ((tmp_path / "train.jsonl", lambda p: truncate_rows(p, 1200)),
+                       (tmp_path / "scores.jsonl", lambda p: read_rows(p, score_row_problem))):
+        content = f"{json.dumps(_failed_score(0))}\n{bad}\n{json.dumps(_failed_score(800))}\n"
+        path.write_text(content)
+        with pytest.raises(RowsError) as error:
+            read(str(path))
+        assert str(error.value) == (f"{path} line 2 is not a row ({problem}); the file is left as "
+                                    "it is: repair or delete that line, then rerun")
+        assert path.read_text() == content
+
+
+DAMAGED_CONFIGS = [("{not json", "is not JSON (Expecting property name"),
+                   ("[1, 2]", "is not a JSON object holding the run's task and agent")]
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("content, problem", [
-    ("{not json", "is not JSON (Expecting property name"),
-    ("[1, 2]", "is not a JSON object holding the run's task and agent"),
-])
-def test_a_damaged_config_json_is_one_line(tiny_run, tmp_path, content, problem):
+def test_a_damaged_config_json_is_one_line(tiny_run, tmp_path):
+    """The trainer's end of the first of DAMAGED_CONFIGS; each is read in this process below."""
+    content, problem = DAMAGED_CONFIGS[0]
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
     paths = RunPaths(workdir)
@@ -418,6 +469,16 @@ def test_a_damaged_config_json_is_one_line(tiny_run, tmp_path, content, problem)
     assert proc.returncode != 0 and len(lines) == 1, lines
     assert lines[0].startswith(f"gac_dmc.train: error: {paths.config} {problem}")
     assert open(paths.config).read() == content
+
+
+@pytest.mark.parametrize("content, problem", DAMAGED_CONFIGS)
+def test_a_damaged_config_json_is_named_with_its_problem(tmp_path, content, problem):
+    path = tmp_path / "config.json"
+    path.write_text(content)
+    with pytest.raises(ConfigError) as error:
+        read_saved(str(path))
+    assert str(error.value).startswith(f"{path} {problem}")
+    assert path.read_text() == content
 
 
 def _plant_link(path, target):
@@ -475,20 +536,24 @@ def _edit_meta(step_folder, edit):
 
 
 @pytest.mark.slow
-def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run, tmp_path):
+def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run, tmp_path, capfd,
+                                                                        keep_torch_threads):
     """The episode counter is a JSON scalar of the full checkpoint, not an array: the checksum of
-    meta catches it, and the trainer quarantines the step as for a damaged array."""
+    meta catches it, and the trainer, here in this process (its one-line warning as a program is
+    the damaged array's above), quarantines the step as for a damaged array."""
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
     paths = RunPaths(workdir)
     os.remove(paths.done)
     newest = os.path.join(paths.checkpoints, "1200")
     _edit_meta(newest, lambda meta: meta["tree"]["loop"].update(episode=7))
-    proc = run_train(workdir)
-    assert proc.stderr.strip().splitlines() == [
+    capfd.readouterr()
+    assert train_here(workdir, tiny_config()) == 0
+    out, err = capfd.readouterr()
+    assert err.strip().splitlines() == [
         f"warning: {newest} is corrupt: meta fails its checksum; moved it to {newest}.corrupt and "
         "falling back to the previous full checkpoint"]
-    assert "resumed from full checkpoint at env step 800" in proc.stdout
+    assert "resumed from full checkpoint at env step 800" in out
     expected_tree, expected_rows = final_state(tiny_run)
     tree, rows = final_state(workdir)
     assert_same(expected_tree, tree)

@@ -1,4 +1,5 @@
-"""End-to-end runs of the real trainer on walker-walk at tiny sizes."""
+"""End-to-end runs of the real trainer on walker-walk at tiny sizes; runs that only set a test up
+train in this process."""
 
 import glob
 import json
@@ -10,11 +11,12 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train,
-                      train_command)
+from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train, tiny_config,
+                      train_command, train_here)
 from gac_dmc.checkpointing import CheckpointStore
+from gac_dmc.config import ConfigError
 from gac_dmc.metrics import TIMING_KEYS, read_rows
-from gac_dmc.workdir import RunPaths, acquire_lock
+from gac_dmc.workdir import RunPaths, acquire_lock, prepare_workdir
 
 # Every test here runs the trainer as a subprocess, or reads the tiny run it wrote.
 pytestmark = pytest.mark.slow
@@ -33,14 +35,13 @@ def test_a_short_run_writes_checkpoints_metrics_and_done(tiny_run):
     assert json.load(open(paths.config))["agent"]["hidden_dims"] == [32, 32]
 
 
-def test_episode_length_counts_the_control_steps_that_ran(tmp_path):
+def test_episode_length_counts_the_control_steps_that_ran(tmp_path, keep_torch_threads):
     """At action repeat 3 a 1000-step episode is 333 agent steps of 3 and one of 1: the length in
     control steps is 1000 (the step counter, in agent steps x repeat, is 1002)."""
     workdir = str(tmp_path / "run")
-    run_train(workdir, "--config.action_repeat=3", "--config.updates_per_env_step=1",
-              "--config.warmup_steps=300",
-              "--config.num_env_steps=1200", "--config.eval_interval=600",
-              "--config.checkpoint_interval=600")
+    assert train_here(workdir, tiny_config({
+        "action_repeat": 3, "updates_per_env_step": 1, "warmup_steps": 300,
+        "num_env_steps": 1200, "eval_interval": 600, "checkpoint_interval": 600})) == 0
     rows = read_rows(RunPaths(workdir).train_metrics)
     assert [(r["step"], r["episode_length"]) for r in rows] == [(1002, 1000)]
     proc = run_evaluate(f"--checkpoint={workdir}/policy/600")
@@ -72,16 +73,20 @@ def test_rerun_of_a_finished_run_does_nothing(tiny_run):
     assert sorted(os.listdir(RunPaths(tiny_run).policy)) == before
 
 
-def test_resume_with_another_config_is_refused_unless_allowed(tmp_path):
+def test_resume_with_another_config_is_refused_unless_allowed(tmp_path, keep_torch_threads):
+    """The run to resume and the first refusal (main's one line of a ConfigError, as for any bad
+    config) in this process, then the trainer's own resumes."""
     workdir = str(tmp_path / "run")
-    run_train(workdir, "--config.num_env_steps=400", "--config.warmup_steps=200")
+    short = {"num_env_steps": 400, "warmup_steps": 200}
+    assert train_here(workdir, tiny_config(short)) == 0
     os.remove(RunPaths(workdir).done)
-    proc = run_train(workdir, "--config.num_env_steps=400", "--config.warmup_steps=200",
-                     "--config.agent.beta=0.5", check=False)
-    assert proc.returncode != 0
-    assert proc.stderr.strip().splitlines() == [
-        f"gac_dmc.train: error: config differs from {workdir}/config.json (agent.beta: 1.0 -> 0.5); "
-        "rerun with the original config, or pass --allow_config_change to resume anyway"]
+    with pytest.raises(ConfigError) as refused:
+        prepare_workdir(tiny_config({**short, "agent.beta": 0.5}), workdir, False)
+    message = str(refused.value)
+    del refused  # its traceback holds the trainer lock that prepare_workdir took
+    assert message == (
+        f"config differs from {workdir}/config.json (agent.beta: 1.0 -> 0.5); rerun with the "
+        "original config, or pass --allow_config_change to resume anyway")
     # A change that the checkpoint cannot take fails at the restore and records nothing.
     saved = open(RunPaths(workdir).config).read()
     proc = run_train(workdir, "--config.num_env_steps=400", "--config.warmup_steps=200",
