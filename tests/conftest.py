@@ -17,11 +17,11 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # Real code paths at tiny sizes: walker-walk, 32-unit networks, a few hundred agent steps with one
 # update each (the default's two per agent step at action repeat 2 are covered by test_modern_critic).
-TINY = ("--config.agent.hidden_dims=32,32", "--config.batch_size=32",
-        "--config.updates_per_env_step=0.5",
-        "--config.warmup_steps=400", "--config.num_env_steps=1200",
-        "--config.eval_interval=400", "--config.checkpoint_interval=400",
-        "--config.num_threads=1")
+TINY_FIELDS = {"agent.hidden_dims": (32, 32), "batch_size": 32, "updates_per_env_step": 0.5,
+               "warmup_steps": 400, "num_env_steps": 1200, "eval_interval": 400,
+               "checkpoint_interval": 400, "num_threads": 1}
+TINY = tuple(f"--config.{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
+             for k, v in TINY_FIELDS.items())
 
 # Videos at the CPU-cheap render quality (no anti-aliasing, a small shadow map): half the cost.
 CHEAP_VIDEO = ("--video_samples=0", "--video_shadow_size=512")
@@ -79,14 +79,8 @@ def config_file(name: str):
 def tiny_config(fields: dict[str, Any] | None = None) -> ConfigDict:
     """configs/walker.py with TINY's overrides and then `fields` ("agent.name": "td3"), for a
     trainer run in this process: the run, not a subprocess's imports, is what a test pays for."""
-    from gac_dmc.config import base_config
-
-    c = base_config("walker-walk")
-    c.agent.hidden_dims, c.batch_size = (32, 32), 32
-    c.updates_per_env_step, c.warmup_steps, c.num_env_steps = 0.5, 400, 1200
-    c.eval_interval = c.checkpoint_interval = 400
-    c.num_threads = 1
-    c.update_from_flattened_dict(fields or {})
+    c = config_file("walker").get_config()
+    c.update_from_flattened_dict({**TINY_FIELDS, **(fields or {})})
     return c
 
 

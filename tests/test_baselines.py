@@ -360,21 +360,19 @@ def assert_trained_and_resumed(name, paths):
         assert tree["agent"]["drawn_at"] == 1000
 
 
-def scored_return(path):
-    """The return of the evaluator's first episode of a policy checkpoint, acted as it acts (its
-    module's flags would clash with other programs' in this process)."""
+def acts_in_the_evaluators_episodes(path):
+    """A policy checkpoint that load_policy opens acts with finite actions through the first of
+    the evaluator's episodes (the evaluator itself is run on TD3 above)."""
     agent, meta = load_policy(path)
     env = make_env(meta["config"]["task"], EVAL_SEED_BASE, meta["config"]["action_repeat"])
-    time_step, total = env.reset(), 0.0
+    time_step = env.reset()
     try:
         while not time_step.last():
             action, _ = agent.act(time_step.observation, "eval")
             assert np.isfinite(action).all()
             time_step = env.step(action)
-            total += float(time_step.reward)
     finally:
         env.close()
-    return total
 
 
 @pytest.mark.slow
@@ -407,4 +405,4 @@ def test_baseline_trains_resumes_and_is_scored(tmp_path, capsys, keep_torch_thre
     paths = RunPaths(workdir)
     assert_trained_and_resumed(name, paths)
     for step in (0, 400, 800, 1200):
-        assert math.isfinite(scored_return(os.path.join(paths.policy, str(step))))
+        acts_in_the_evaluators_episodes(os.path.join(paths.policy, str(step)))
