@@ -3,15 +3,19 @@ subprocesses, exactly as a user starts them."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any, Iterator
 
 import numpy as np
 import pytest
 from ml_collections import ConfigDict
+
+if TYPE_CHECKING:
+    from gac_dmc.train import Trainer
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -20,8 +24,15 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TINY_FIELDS = {"agent.hidden_dims": (32, 32), "batch_size": 32, "updates_per_env_step": 0.5,
                "warmup_steps": 400, "num_env_steps": 1200, "eval_interval": 400,
                "checkpoint_interval": 400, "num_threads": 1}
-TINY = tuple(f"--config.{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
-             for k, v in TINY_FIELDS.items())
+
+
+def config_flags(fields: dict[str, Any]) -> tuple[str, ...]:
+    """`fields` as the trainer's --config.<field>=<value> flags, for the runs that start it."""
+    return tuple(f"--config.{k}={','.join(map(str, v)) if isinstance(v, tuple) else v}"
+                 for k, v in fields.items())
+
+
+TINY = config_flags(TINY_FIELDS)
 
 # Videos at the CPU-cheap render quality (no anti-aliasing, a small shadow map): half the cost.
 CHEAP_VIDEO = ("--video_samples=0", "--video_shadow_size=512")
@@ -84,9 +95,11 @@ def tiny_config(fields: dict[str, Any] | None = None) -> ConfigDict:
     return c
 
 
-def train_here(workdir: str, config: ConfigDict, allow_config_change: bool = False) -> int:
-    """The trainer's main after its flags, in this process: its exit status, or the exception
-    (Diverged, IncompatibleCheckpoint) that main would turn into its one-line error."""
+@contextlib.contextmanager
+def trainer_here(workdir: str, config: ConfigDict,
+                 allow_config_change: bool = False) -> Iterator[Trainer]:
+    """The Trainer that the trainer's main runs after its flags, in this process: its run folder
+    (config.json) is written and locked until the block ends."""
     from gac_dmc.config import validate
     from gac_dmc.train import Trainer
     from gac_dmc.workdir import prepare_workdir
@@ -94,9 +107,16 @@ def train_here(workdir: str, config: ConfigDict, allow_config_change: bool = Fal
     validate(config)
     paths, lock, changed = prepare_workdir(config, workdir, allow_config_change)
     try:
-        return Trainer(config, paths, changed).run()
+        yield Trainer(config, paths, changed)
     finally:
         lock.close()
+
+
+def train_here(workdir: str, config: ConfigDict, allow_config_change: bool = False) -> int:
+    """The trainer's main after its flags, in this process: its exit status, or the exception
+    (Diverged, IncompatibleCheckpoint) that main would turn into its one-line error."""
+    with trainer_here(workdir, config, allow_config_change) as trainer:
+        return trainer.run()
 
 
 @pytest.fixture

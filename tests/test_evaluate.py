@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 
 from conftest import (CHEAP_VIDEO, HANG_GUARD_S, REPO, evaluate_command, run_evaluate,
-                      run_module, train_command)
+                      run_module, tiny_config, trainer_here)
 from gac_dmc.checkpointing import CheckpointStore, restore_path
 from gac_dmc.metrics import read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock
 
-# Every test here runs the evaluator (or the trainer) as a subprocess.
+# Every test here runs the evaluator as a subprocess.
 pytestmark = pytest.mark.slow
 
 
@@ -118,16 +118,19 @@ def test_a_corrupt_checkpoint_is_reported_and_skipped_and_a_fault_of_the_machine
     assert rows[2]["error"] == "its action became nan at env step 0 of an episode"
 
 
-def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path):
+def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path, keep_torch_threads):
+    """The evaluator starts on a run folder whose trainer, in this process, has yet to train."""
     workdir = str(tmp_path / "live")
-    trainer = subprocess.Popen(train_command(workdir), cwd=REPO, stdout=subprocess.DEVNULL,
-                               stderr=subprocess.PIPE)
-    while not os.path.isdir(RunPaths(workdir).policy):
-        assert trainer.poll() is None
-        time.sleep(0.05)
-    evaluator = run_evaluate(f"--workdir={workdir}")
-    assert trainer.wait(timeout=HANG_GUARD_S) == 0
-    assert evaluator.returncode == 0
+    with trainer_here(workdir, tiny_config()) as trainer:
+        evaluator = subprocess.Popen(evaluate_command(f"--workdir={workdir}"), cwd=REPO,
+                                     stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        try:
+            assert trainer.run() == 0
+        except BaseException:
+            evaluator.kill()  # it would wait for the end of the run forever
+            raise
+    _, err = evaluator.communicate(timeout=HANG_GUARD_S)
+    assert evaluator.returncode == 0, err
     assert [r["step"] for r in read_rows(RunPaths(workdir).eval_scores)] == [0, 400, 800, 1200]
 
 

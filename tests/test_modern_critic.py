@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from conftest import ACT, OBS, assert_same, batch, config_file, run_evaluate, run_train, tiny
+from conftest import (ACT, OBS, assert_same, batch, config_file, config_flags, run_evaluate,
+                      run_train, tiny, tiny_config, train_here)
 from gac_dmc.agents import GAC, SAC, TD3
 from gac_dmc.agents.base import n_step_fold
 from gac_dmc.checkpointing import CheckpointStore
@@ -206,29 +207,28 @@ def test_runs_saved_with_target_min_resume_as_target_pessimism():
             "agent.target_pessimism": [pessimism, 0.5]}
 
 
-MODERN = ("--config.agent.critic_blocks=1", "--config.agent.critic_width=32",
-          "--config.agent.actor_blocks=1", "--config.agent.actor_width=32",
-          "--config.agent.n_step=3", "--config.agent.normalize_obs=true",
-          "--config.agent.target_pessimism=0.5", "--config.reset_interval=800",
-          "--config.agent.weight_decay=0.01",
-          "--config.num_env_steps=1200", "--config.updates_per_env_step=1",
+MODERN = {"agent.critic_blocks": 1, "agent.critic_width": 32, "agent.actor_blocks": 1,
+          "agent.actor_width": 32, "agent.n_step": 3, "agent.normalize_obs": True,
+          "agent.target_pessimism": 0.5, "reset_interval": 800, "agent.weight_decay": 0.01,
+          "num_env_steps": 1200, "updates_per_env_step": 1,
           # and the SimBa repository's SAC settings (tests/test_simba_settings.py)
-          "--config.agent.warmup_actions=uniform", "--config.agent.init=orthogonal",
-          "--config.agent.log_std_squash=tanh", "--config.agent.log_std_min=-10",
-          "--config.agent.update_order=actor_first", "--config.agent.temperature_loss=alpha")
+          "agent.warmup_actions": "uniform", "agent.init": "orthogonal",
+          "agent.log_std_squash": "tanh", "agent.log_std_min": -10,
+          "agent.update_order": "actor_first", "agent.temperature_loss": "alpha"}
 
 
 @pytest.mark.slow
-def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
+def test_all_switches_train_resume_exactly_and_evaluate(tmp_path, keep_torch_threads):
     """kill -9 after the checkpoint at 800 (a reset step) and resume: the run ends bitwise
-    identical to the uninterrupted one, normaliser statistics included."""
+    identical to the uninterrupted one, normaliser statistics included. The resume runs in this
+    process (it restores the global RNGs that a fresh run here would draw otherwise)."""
     reference = str(tmp_path / "reference")
-    run_train(reference, *MODERN)
+    run_train(reference, *config_flags(MODERN))
     workdir = str(tmp_path / "interrupted")
     paths = RunPaths(workdir)
-    run_train(workdir, *MODERN, kill_at="step:800")
+    run_train(workdir, *config_flags(MODERN), kill_at="step:800")
     assert CheckpointStore(paths.checkpoints, read_only=True).steps() == [400, 800]
-    run_train(workdir, *MODERN)
+    assert train_here(workdir, tiny_config(MODERN)) == 0
 
     def final(run):
         return CheckpointStore(RunPaths(run).checkpoints, read_only=True).restore(1200)[0]

@@ -2,8 +2,11 @@
 this process. Blocks of 300 env steps after 200 of warm-up end at 500, 800 and, cut short, at the
 budget's 1000."""
 
+import contextlib
 import os
+import shutil
 import signal
+from typing import Iterator
 
 import pytest
 import torch
@@ -18,12 +21,19 @@ from gac_dmc.workdir import RunPaths, prepare_workdir
 BLOCK_ENDS = (500, 800, 1000)
 
 
-@pytest.fixture(autouse=True)
+@pytest.fixture(scope="module", autouse=True)
 def _keep_torch_threads():
-    """The trainer sets torch's thread count for the process; later tests get it back."""
+    """The trainer sets torch's thread count for the process; later modules get it back."""
     threads = torch.get_num_threads()
     yield
     torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _orbax_imported(tmp_path_factory):
+    """orbax draws from numpy's global RNG on its first import, which a run makes after seeding
+    that RNG (its checkpoint stores) and then saves: imported first, the runs here draw alike."""
+    CheckpointStore(str(tmp_path_factory.mktemp("orbax")))
 
 
 def trainer(workdir: str, schedule: str = "blocks", stop: train.StopRequest | None = None,
@@ -57,10 +67,18 @@ def updates_by_env_step(t: train.Trainer) -> list[int]:
     return steps
 
 
-def test_blocks_update_only_at_block_ends_and_as_often_as_interleaved(tmp_path):
+@pytest.fixture(scope="module")
+def blocks_run(tmp_path_factory) -> tuple[str, list[int]]:
+    """The run of trainer()'s defaults to its end, and the env step at each of its updates: the
+    schedule's counts and the end that a stopped run must reproduce, from one training."""
+    workdir = str(tmp_path_factory.mktemp("blocks") / "run")
+    return workdir, updates_by_env_step(trainer(workdir))
+
+
+def test_blocks_update_only_at_block_ends_and_as_often_as_interleaved(blocks_run, tmp_path):
     """Two updates per agent step, from the last warm-up step (env step 200) on: the first block
     makes 151 agent steps' updates, then 150 and 100; none while a block is collected."""
-    steps = updates_by_env_step(trainer(str(tmp_path / "blocks")))
+    _, steps = blocks_run
     assert {s: steps.count(s) for s in set(steps)} == dict(zip(BLOCK_ENDS, (302, 300, 200)))
     interleaved = updates_by_env_step(trainer(str(tmp_path / "interleaved"), "interleaved"))
     assert len(steps) == len(interleaved) == 802
@@ -75,15 +93,28 @@ def _stop_at(step: int):
     return hook
 
 
-@pytest.fixture
-def stop():
+@contextlib.contextmanager
+def installed_stop() -> Iterator[train.StopRequest]:
     """A StopRequest installed as the trainer's main installs it; the previous handlers after."""
     previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
     request = train.StopRequest()
     request.install()
-    yield request
-    for s, handler in previous.items():
-        signal.signal(s, handler)
+    try:
+        yield request
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+@pytest.fixture(scope="module")
+def stopped_run(tmp_path_factory) -> str:
+    """The run of trainer()'s defaults, stopped by SIGTERM at env step 600, inside a block;
+    tests resume copies of it."""
+    workdir = str(tmp_path_factory.mktemp("stopped") / "run")
+    with installed_stop() as stop, pytest.MonkeyPatch.context() as patch:
+        patch.setattr(train, "kill_at", _stop_at(600))
+        assert trainer(workdir, stop=stop).run() == 128 + signal.SIGTERM
+    return workdir
 
 
 def _final(workdir: str) -> tuple[dict, list[dict]]:
@@ -94,30 +125,22 @@ def _final(workdir: str) -> tuple[dict, list[dict]]:
     return tree, rows
 
 
-def test_a_run_stopped_mid_block_resumes_bit_identically(tmp_path, monkeypatch, stop):
-    reference = str(tmp_path / "reference")
-    assert trainer(reference).run() == 0
-
+def test_a_run_stopped_mid_block_resumes_bit_identically(blocks_run, stopped_run, tmp_path):
     workdir = str(tmp_path / "stopped")
-    monkeypatch.setattr(train, "kill_at", _stop_at(600))
-    assert trainer(workdir, stop=stop).run() == 128 + signal.SIGTERM
+    shutil.copytree(stopped_run, workdir)
     tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(600)
     assert tree["loop"]["deferred_steps"] == 50  # env steps 502..600 wait for the block's end
-    monkeypatch.undo()
     assert trainer(workdir).run() == 0
 
-    expected_tree, expected_rows = _final(reference)
+    expected_tree, expected_rows = _final(blocks_run[0])
     tree, rows = _final(workdir)
     assert_same(expected_tree, tree)
     assert rows == expected_rows and [r["step"] for r in rows] == [1000]
 
 
-def test_a_checkpoint_inside_a_block_refuses_the_interleaved_schedule(tmp_path, monkeypatch,
-                                                                      stop):
+def test_a_checkpoint_inside_a_block_refuses_the_interleaved_schedule(stopped_run, tmp_path):
     workdir = str(tmp_path / "run")
-    monkeypatch.setattr(train, "kill_at", _stop_at(600))
-    assert trainer(workdir, stop=stop).run() == 128 + signal.SIGTERM
-    monkeypatch.undo()
+    shutil.copytree(stopped_run, workdir)
     with pytest.raises(IncompatibleCheckpoint, match="inside an update block"):
         trainer(workdir, "interleaved").run()
 
