@@ -76,7 +76,7 @@ def critic_agreement(workdir: str, step: int | None, states: int, actions: int, 
             observations.append(time_step.observation)
             time_step = env.step(agent.act(time_step.observation, "eval")[0])
         groups = agent.critic_groups()
-        row = {"step": s, "groups": groups,
+        row = {"step": s, "states": len(observations), "groups": groups,  # an episode may end first
                **measure(agent, np.stack(observations), actions, np.random.default_rng(seed))}
         for key in ("correlation", "grad_cosine"):
             for name, mean in zip(("within", "across"), pair_means(row[key], groups)):

@@ -54,15 +54,17 @@ def test_critic_agreement_measures_every_policy_checkpoint(tiny_run, tmp_path):
         report = json.load(f)
     assert [r["step"] for r in report["rows"]] == [0, 400, 800, 1200]
     for row in report["rows"]:
-        assert row["groups"] == ["all", "all"] and len(row["q_mean"]) == 2
+        assert row["groups"] == ["all", "all"] and len(row["q_mean"]) == 2 and row["states"] == 6
         assert np.allclose(np.diag(row["grad_cosine"]), 1.0)
         assert row["correlation"][0][1] == pytest.approx(row["correlation_within"])
         assert row["correlation_across"] is None and row["grad_cosine_across"] is None
     assert os.listdir(os.path.join(workdir, "plots")) == ["critic_agreement.json"]
-    proc = _critic_agreement(f"--workdir={workdir}", "--step=800", "--states=6", "--actions=4")
+    proc = _critic_agreement(f"--workdir={workdir}", "--step=800", "--states=600", "--actions=4")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert proc.stdout.strip().splitlines()[-1] == os.path.join(
         workdir, "plots", "critic_agreement_800.json")
+    with open(os.path.join(workdir, "plots", "critic_agreement_800.json")) as f:
+        assert json.load(f)["rows"][0]["states"] == 500  # all of an episode: 1000 / action repeat
     assert sorted(os.listdir(os.path.join(workdir, "plots"))) == [
         "critic_agreement.json", "critic_agreement_800.json"]
 
