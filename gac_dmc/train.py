@@ -97,6 +97,10 @@ class Trainer:
         threads = config.num_threads or max(1, min(4, len(os.sched_getaffinity(0)) - 1))
         torch.set_num_threads(threads)
         device = resolve_device(config.device)
+        # Before seeding: importing orbax draws from numpy's global generator, so seeding after
+        # it makes a run the same whether or not its process imported orbax before.
+        self.full_store = CheckpointStore(paths.checkpoints, max_to_keep=config.keep_checkpoints)
+        self.policy_store = CheckpointStore(paths.policy)
         rng.seed_global_rngs(config.seed)
         self.env = make_env(config.task, config.seed, config.action_repeat)
         kill_at("start")
@@ -104,8 +108,6 @@ class Trainer:
         act_dim = self.env.action_spec().shape[0]
         self.agent = make_agent(config.agent, obs_dim, act_dim, device=device, seed=config.seed)
         self.replay = ReplayBuffer(config.replay_capacity, obs_dim, act_dim, seed=config.seed)
-        self.full_store = CheckpointStore(paths.checkpoints, max_to_keep=config.keep_checkpoints)
-        self.policy_store = CheckpointStore(paths.policy)
         self.updates_per_agent_step = int(config.updates_per_env_step * config.action_repeat)
         self.loop = {"env_steps": 0, "episode": 0, "episode_return": 0.0, "episode_length": 0,
                      "needs_reset": True, "obs": None, "sums": {}, "counts": {}}

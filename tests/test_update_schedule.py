@@ -29,13 +29,6 @@ def _keep_torch_threads():
     torch.set_num_threads(threads)
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _orbax_imported(tmp_path_factory):
-    """orbax draws from numpy's global RNG on its first import, which a run makes after seeding
-    that RNG (its checkpoint stores) and then saves: imported first, the runs here draw alike."""
-    CheckpointStore(str(tmp_path_factory.mktemp("orbax")))
-
-
 def trainer(workdir: str, schedule: str = "blocks", stop: train.StopRequest | None = None,
             **fields: float) -> train.Trainer:
     """A tiny walker-walk GAC trainer, with a reset every 400 env steps to be replayed in order."""
