@@ -287,6 +287,8 @@ def _read_meta(path: str) -> dict[str, Any]:
             "wrote it")
     if meta["format_version"] >= 2 and meta.get("crc32") != _json_crc32(meta):
         raise CheckpointError(f"{path} is corrupt: meta fails its checksum")
+    if not isinstance(meta.get("metadata"), dict):  # format 1 has no checksum to catch an edit
+        raise CheckpointError(f"{path} is corrupt: meta holds no metadata object")
     return meta
 
 

@@ -229,13 +229,13 @@ class Evaluator:
         reported = None
         while True:
             done = os.path.exists(self.paths.done)  # read before listing: then the list is final
+            failed = os.path.exists(self.paths.failed)  # likewise: all it saved is in the list
             steps = finalized_steps(self.paths.policy)
             for index, step in enumerate(steps):
                 if step not in self.scored:
                     self.score(step, index)
             if once or done:
                 break
-            failed = os.path.exists(self.paths.failed)
             reported = self._report_failure(reported) if failed else None
             time.sleep(poll_seconds)
         self.writer.close()
@@ -356,7 +356,7 @@ def _score_one(path: str, output_dir: str | None) -> None:
         raise EvalError(f"{path} is a full checkpoint; --checkpoint takes a policy checkpoint, "
                         f"e.g. <run>/policy/{meta.get('env_steps')}")
     step = meta.get("env_steps")
-    if not isinstance(step, int):
+    if isinstance(step, bool) or not isinstance(step, int):
         raise EvalError(f"cannot score {path}: its metadata holds no env step")
     with contextlib.ExitStack() as stack:
         if output_dir:

@@ -363,6 +363,11 @@ class Trainer:
             self._update(loop["env_steps"] - (loop["deferred_steps"] - 1) * repeat)
             loop["deferred_steps"] -= 1
 
+    def _stopped(self) -> int:
+        self._log(f"stopped by signal {self.stop.signum} at env step {self.loop['env_steps']}; "
+                  "rerun the same command to resume")
+        return 128 + self.stop.signum
+
     def run(self) -> int:
         """Trains to num_env_steps; returns the exit code (0, or 128 + signal when interrupted)."""
         from gac_dmc.metrics import MetricsWriter
@@ -374,6 +379,8 @@ class Trainer:
             start = self.restore()
             if self.config_change:
                 record_config_change(self.paths, self.config, self.config_change)
+            if self.stop.signum is not None:  # while starting: nothing trained, nothing to save
+                return self._stopped()
             self.metrics = MetricsWriter(self.paths.train_metrics, self.paths.train_tensorboard,
                                          start)
             self._start_time = self._clock = time.time()
@@ -389,11 +396,9 @@ class Trainer:
                     self.save_full()
                 kill_at("step", step)
             if self.stop.signum is not None:
-                if self.loop["env_steps"] not in (0, *self.full_store.steps()):
+                if self.loop["env_steps"] not in self.full_store.steps():
                     self.save_full()
-                self._log(f"stopped by signal {self.stop.signum} at env step "
-                          f"{self.loop['env_steps']}; rerun the same command to resume")
-                return 128 + self.stop.signum
+                return self._stopped()
             write_json_atomic(self.paths.done, {
                 "env_steps": self.loop["env_steps"],
                 "finished_at": datetime.datetime.now(datetime.timezone.utc).isoformat()})
@@ -438,6 +443,10 @@ def main(argv: list[str]) -> None:
     from gac_dmc.checkpointing import CheckpointWriteError, IncompatibleCheckpoint
     from gac_dmc.metrics import RowsError
 
+    if stop.signum is not None:  # the rest of the start-up (torch, the restore) takes seconds
+        print(f"stopped by signal {stop.signum} before training started; rerun the same command "
+              "to resume", flush=True)
+        sys.exit(128 + stop.signum)
     with contextlib.suppress(FileNotFoundError):
         os.remove(paths.failed)  # an earlier start's; this one may get further
     try:

@@ -204,14 +204,18 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool
         lock = acquire_lock(paths.lock)
     except OSError as e:
         raise ConfigError(f"cannot write to workdir {workdir}: {e.strerror}") from None
-    changed = config_changes(config,
-                             read_saved(paths.config) if os.path.exists(paths.config) else None)
-    if changed and not allow_config_change:
-        raise ConfigError(f"config differs from {paths.config} ({describe_changes(changed)}); "
-                          "rerun with the original config, or pass --allow_config_change to "
-                          "resume anyway")
-    if not changed:
-        write_json_atomic(paths.config, config_to_dict(config))
+    try:
+        changed = config_changes(config,
+                                 read_saved(paths.config) if os.path.exists(paths.config) else None)
+        if changed and not allow_config_change:
+            raise ConfigError(f"config differs from {paths.config} ({describe_changes(changed)}); "
+                              "rerun with the original config, or pass --allow_config_change to "
+                              "resume anyway")
+        if not changed:
+            write_json_atomic(paths.config, config_to_dict(config))
+    except BaseException:
+        lock.close()  # a refused start leaves the folder to the next one at once
+        raise
     return paths, lock, changed
 
 

@@ -119,9 +119,10 @@ def train_here(workdir: str, config: ConfigDict, allow_config_change: bool = Fal
         return trainer.run()
 
 
-@pytest.fixture
+@pytest.fixture(autouse=True)
 def keep_torch_threads():
-    """The trainer sets torch's thread count for the process; later tests get it back."""
+    """A trainer in the test process sets torch's thread count for it; the next test gets it
+    back (a module's own fixture does so for runs its module-scoped fixtures train)."""
     import torch
 
     threads = torch.get_num_threads()

@@ -394,7 +394,7 @@ def test_a_baseline_trains_resumes_and_is_scored_by_the_programs(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["oac", "rrs"])
-def test_baseline_trains_resumes_and_is_scored(tmp_path, capsys, keep_torch_threads, name):
+def test_baseline_trains_resumes_and_acts(tmp_path, capsys, name):
     """As the trainer's main runs it and the evaluator acts, in this process."""
     workdir = str(tmp_path / name)
     assert train_here(workdir, tiny_config({"agent.name": name, "num_env_steps": 800})) == 0

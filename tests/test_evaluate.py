@@ -6,6 +6,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import imageio.v2 as imageio
@@ -118,7 +119,7 @@ def test_a_corrupt_checkpoint_is_reported_and_skipped_and_a_fault_of_the_machine
     assert rows[2]["error"] == "its action became nan at env step 0 of an episode"
 
 
-def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path, keep_torch_threads):
+def test_follow_mode_scores_a_live_run_and_stops_after_done(tmp_path):
     """The evaluator starts on a run folder whose trainer, in this process, has yet to train."""
     workdir = str(tmp_path / "live")
     with trainer_here(workdir, tiny_config()) as trainer:
@@ -139,20 +140,31 @@ def test_following_a_failed_run_says_so_once_and_goes_on_when_it_is_rerun(tiny_r
     shutil.copytree(tiny_run, workdir)
     paths = RunPaths(workdir)
     os.remove(paths.done)
+    later = tmp_path / "1200"
+    os.rename(os.path.join(paths.policy, "1200"), later)  # the rerun trainer saves it
     with open(paths.failed, "w") as f:
         json.dump({"error": "gac_dmc.train: error: planted", "failed_at": "then"}, f)
     proc = subprocess.Popen(evaluate_command(f"--workdir={workdir}"), cwd=REPO,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    lines = [proc.stdout.readline() for _ in range(5)]
-    assert [line.split(":")[0] for line in lines[:4]] == [f"step {s}" for s in (0, 400, 800, 1200)]
-    assert lines[4] == ("the trainer stopped with an error; every checkpoint it saved is scored, "
-                        "and this waits for the trainer to be rerun (Ctrl-C stops it): "
-                        "gac_dmc.train: error: planted\n")
-    os.remove(paths.failed)  # as the rerun trainer does; it then finishes
-    with open(paths.done, "w") as f:
-        json.dump({"env_steps": 1200}, f)
-    out, err = proc.communicate(timeout=HANG_GUARD_S)
-    assert proc.returncode == 0 and not out and not err, err
+    guard = threading.Timer(HANG_GUARD_S, proc.kill)  # a message that never comes fails, not hangs
+    guard.start()
+    try:
+        lines = [proc.stdout.readline() for _ in range(4)]
+        assert [line.split(":")[0] for line in lines[:3]] == [f"step {s}" for s in (0, 400, 800)]
+        assert lines[3] == ("the trainer stopped with an error; every checkpoint it saved is "
+                            "scored, and this waits for the trainer to be rerun (Ctrl-C stops "
+                            "it): gac_dmc.train: error: planted\n")
+        os.remove(paths.failed)  # as the rerun trainer does; it saves 1200 and finishes
+        os.rename(later, os.path.join(paths.policy, "1200"))
+        with open(paths.done, "w") as f:
+            json.dump({"env_steps": 1200}, f)
+        out, err = proc.communicate(timeout=HANG_GUARD_S)
+    finally:
+        guard.cancel()
+        proc.kill()
+    assert proc.returncode == 0 and not err, err
+    assert out.split(":")[0] == "step 1200" and len(out.splitlines()) == 1  # said once
+    assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400, 800, 1200]
 
 
 def test_follow_mode_refuses_a_folder_that_is_not_a_run(tmp_path):

@@ -252,7 +252,7 @@ def test_divergence_stops_the_trainer_with_one_line_that_failed_keeps(tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("fields, what", DIVERGENCES[1:])
 def test_divergence_names_the_quantity_and_step_and_writes_no_bad_checkpoint(
-        tmp_path, keep_torch_threads, fields, what):
+        tmp_path, fields, what):
     workdir = str(tmp_path / "run")
     with pytest.raises(Diverged) as diverged:
         train_here(workdir, tiny_config({**fields, **HUGE_LR}))
@@ -536,8 +536,7 @@ def _edit_meta(step_folder, edit):
 
 
 @pytest.mark.slow
-def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run, tmp_path, capfd,
-                                                                        keep_torch_threads):
+def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run, tmp_path, capfd):
     """The episode counter is a JSON scalar of the full checkpoint, not an array: the checksum of
     meta catches it, and the trainer, here in this process (its one-line warning as a program is
     the damaged array's above), quarantines the step as for a damaged array."""

@@ -8,7 +8,6 @@ import shutil
 
 import numpy as np
 import pytest
-import torch
 
 from conftest import assert_same
 from gac_dmc import results
@@ -16,14 +15,6 @@ from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.config import base_config, validate
 from gac_dmc.train import Trainer
 from gac_dmc.workdir import RunPaths, prepare_workdir
-
-
-@pytest.fixture(autouse=True)
-def _keep_torch_threads():
-    """The trainer sets torch's thread count for the process; later tests get it back."""
-    threads = torch.get_num_threads()
-    yield
-    torch.set_num_threads(threads)
 
 
 def train(workdir: str, num_env_steps: int, agent: str = "gac", seed: int = 3,

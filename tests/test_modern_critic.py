@@ -218,10 +218,10 @@ MODERN = {"agent.critic_blocks": 1, "agent.critic_width": 32, "agent.actor_block
 
 
 @pytest.mark.slow
-def test_all_switches_train_resume_exactly_and_evaluate(tmp_path, keep_torch_threads):
+def test_all_switches_train_resume_exactly_and_evaluate(tmp_path):
     """kill -9 after the checkpoint at 800 (a reset step) and resume: the run ends bitwise
     identical to the uninterrupted one, normaliser statistics included. The resume runs in this
-    process (it restores the global RNGs that a fresh run here would draw otherwise)."""
+    process."""
     reference = str(tmp_path / "reference")
     run_train(reference, *config_flags(MODERN))
     workdir = str(tmp_path / "interrupted")

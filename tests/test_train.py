@@ -35,7 +35,7 @@ def test_a_short_run_writes_checkpoints_metrics_and_done(tiny_run):
     assert json.load(open(paths.config))["agent"]["hidden_dims"] == [32, 32]
 
 
-def test_episode_length_counts_the_control_steps_that_ran(tmp_path, keep_torch_threads):
+def test_episode_length_counts_the_control_steps_that_ran(tmp_path):
     """At action repeat 3 a 1000-step episode is 333 agent steps of 3 and one of 1: the length in
     control steps is 1000 (the step counter, in agent steps x repeat, is 1002)."""
     workdir = str(tmp_path / "run")
@@ -73,7 +73,7 @@ def test_rerun_of_a_finished_run_does_nothing(tiny_run):
     assert sorted(os.listdir(RunPaths(tiny_run).policy)) == before
 
 
-def test_resume_with_another_config_is_refused_unless_allowed(tmp_path, keep_torch_threads):
+def test_resume_with_another_config_is_refused_unless_allowed(tmp_path):
     """The run to resume and the first refusal (main's one line of a ConfigError, as for any bad
     config) in this process, then the trainer's own resumes."""
     workdir = str(tmp_path / "run")
@@ -82,9 +82,7 @@ def test_resume_with_another_config_is_refused_unless_allowed(tmp_path, keep_tor
     os.remove(RunPaths(workdir).done)
     with pytest.raises(ConfigError) as refused:
         prepare_workdir(tiny_config({**short, "agent.beta": 0.5}), workdir, False)
-    message = str(refused.value)
-    del refused  # its traceback holds the trainer lock that prepare_workdir took
-    assert message == (
+    assert str(refused.value) == (
         f"config differs from {workdir}/config.json (agent.beta: 1.0 -> 0.5); rerun with the "
         "original config, or pass --allow_config_change to resume anyway")
     # A change that the checkpoint cannot take fails at the restore and records nothing.
@@ -124,6 +122,13 @@ def _final_state(workdir):
     return tree, rows
 
 
+def _signalled_at(point: str, workdir: str, *overrides: str) -> subprocess.CompletedProcess:
+    """The trainer run to its end with a signal it sends itself at a kill point (`<point>@TERM`)."""
+    return subprocess.run(train_command(workdir, *overrides), cwd=REPO, capture_output=True,
+                          text=True, timeout=HANG_GUARD_S,
+                          env={**os.environ, "GAC_DMC_KILL_AT": point})
+
+
 @pytest.mark.parametrize("schedule", [
     (), ("--config.update_schedule=blocks", "--config.update_block_steps=600")],
     ids=["interleaved", "blocks"])
@@ -147,21 +152,24 @@ def test_kill_9_and_sigterm_then_resume_reproduce_the_uninterrupted_run(tiny_run
         loop = CheckpointStore(paths.checkpoints, read_only=True).restore(800)[0]["loop"]
         assert loop["deferred_steps"] == 201
 
-    proc = subprocess.run(train_command(workdir, *schedule), cwd=REPO, capture_output=True,
-                          text=True, timeout=HANG_GUARD_S,
-                          env={**os.environ, "GAC_DMC_KILL_AT": "step:900@TERM"})
+    proc = _signalled_at("step:900@TERM", workdir, *schedule)
     assert proc.returncode == 128 + signal.SIGTERM, proc.stderr[-3000:]
     assert "resumed from full checkpoint at env step 800" in proc.stdout
     assert "stopped by signal 15 at env step 900" in proc.stdout
     assert max(CheckpointStore(paths.checkpoints, read_only=True).steps()) == 900
     if not schedule:  # Ctrl-C while it starts: kept until it has restored, then nothing to save
-        proc = subprocess.run(train_command(workdir), cwd=REPO, capture_output=True, text=True,
-                              timeout=HANG_GUARD_S,
-                              env={**os.environ, "GAC_DMC_KILL_AT": "start@INT"})
+        proc = _signalled_at("start@INT", workdir)
         assert proc.returncode == 128 + signal.SIGINT and not proc.stderr, proc.stderr[-3000:]
         assert proc.stdout.strip().splitlines()[-1].endswith(
             "] stopped by signal 2 at env step 900; rerun the same command to resume")
         assert max(CheckpointStore(paths.checkpoints, read_only=True).steps()) == 900
+    else:  # and on a fresh run, which then holds no checkpoint and no metrics
+        fresh = RunPaths(str(tmp_path / "fresh"))
+        proc = _signalled_at("start@INT", fresh.root, *schedule)
+        assert proc.returncode == 128 + signal.SIGINT and not proc.stderr, proc.stderr[-3000:]
+        assert "stopped by signal 2 at env step 0" in proc.stdout
+        assert not os.listdir(fresh.policy) and not os.listdir(fresh.checkpoints)
+        assert not os.path.exists(fresh.train_metrics)
 
     run_train(workdir, *schedule)
     expected_tree, expected_rows = _final_state(reference)
