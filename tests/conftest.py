@@ -1,5 +1,6 @@
 """Shared helpers: tiny agents and batches for the unit tests, and tiny real training runs in
-subprocesses, exactly as a user starts them."""
+subprocesses, exactly as a user starts them, or in the test process where a test pays for the
+run rather than for the program's start (one subprocess case per program stays)."""
 
 from __future__ import annotations
 
