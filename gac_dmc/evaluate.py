@@ -15,14 +15,14 @@ import shutil
 import signal
 import sys
 import time
-from typing import Any, Iterator
+from typing import Any
 
 from absl import flags, logging
 
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import run_app
+from gac_dmc.episode import CtrlC, run_episode
 from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
-from gac_dmc.kill_points import kill_at
 from gac_dmc.metrics import RowsError
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.video import RenderError, VideoWriteError
@@ -66,63 +66,6 @@ class EvalError(RuntimeError):
     """The evaluator cannot start; the message says why and what to do."""
 
 
-class _CtrlC:
-    """Ctrl-C while an episode is scored takes effect at its next env step, never inside a GL
-    call or half-way through opening its video, so the unfinished video is removed and the GL
-    context freed; anywhere else, at once."""
-
-    deferring = False
-    pending = False
-
-    @classmethod
-    def handle(cls, signum: int, frame: object) -> None:
-        if not cls.deferring:
-            raise KeyboardInterrupt
-        cls.pending = True
-
-    @classmethod
-    def check(cls) -> None:
-        if cls.pending:
-            raise KeyboardInterrupt
-
-    @classmethod
-    @contextlib.contextmanager
-    def deferred(cls) -> Iterator[None]:
-        cls.deferring = True
-        try:
-            yield
-        finally:
-            cls.deferring = False
-        cls.check()
-
-
-def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, width: int = 0,
-                step: int = 0) -> tuple[float, int]:
-    """One deterministic episode; returns (return, env steps) and feeds frames to `video`.
-    `step`, the checkpoint's, names the episode's kill points (WORKSPACE.md's test hook)."""
-    import numpy as np
-
-    from gac_dmc.video import render_frame
-
-    time_step = env.reset()
-    total, steps = 0.0, 0
-    if video is not None:
-        video.add(render_frame(env.physics, height, width, camera_id))
-    while not time_step.last():
-        _CtrlC.check()
-        action, _ = agent.act(time_step.observation, "eval")
-        if not np.isfinite(action).all():  # MuJoCo would stop with a PhysicsError
-            raise ValueError(f"its action became {action[~np.isfinite(action)][0]} at env step "
-                             f"{steps} of an episode")
-        time_step = env.step(action)
-        total += float(time_step.reward)
-        steps += env.last_control_steps()
-        if video is not None:
-            video.add(render_frame(env.physics, height, width, camera_id))
-        kill_at("eval", step, steps)
-    return total, steps
-
-
 def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, Any]:
     """Scores one checkpoint: a row of return statistics, and the first episode as mp4."""
     import numpy as np
@@ -140,7 +83,7 @@ def score_checkpoint(path: str, step: int, video_path: str | None) -> dict[str, 
         env = make_env(config["task"], EVAL_SEED_BASE + episode, config["action_repeat"])
         check_observation_size(env, config["task"], meta["obs_dim"], path)
         video = None
-        with _CtrlC.deferred():
+        with CtrlC.deferred():
             try:
                 if episode == 0 and video_path is not None:
                     video = Mp4Writer(video_path, _FPS.value or 1.0 / env.control_timestep())
@@ -289,7 +232,7 @@ def main(argv: list[str]) -> None:
     if _CHECK_FLAGS.value:
         return
     logging.set_verbosity(logging.WARNING)
-    signal.signal(signal.SIGINT, _CtrlC.handle)
+    signal.signal(signal.SIGINT, CtrlC.handle)
     try:
         select_mujoco_gl()
     except GLConfigError as e:

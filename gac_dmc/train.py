@@ -100,14 +100,18 @@ class Trainer:
         # Before seeding: importing orbax draws from numpy's global generator, so seeding after
         # it makes a run the same whether or not its process imported orbax before.
         self.full_store = CheckpointStore(paths.checkpoints, max_to_keep=config.keep_checkpoints)
-        self.policy_store = CheckpointStore(paths.policy)
-        rng.seed_global_rngs(config.seed)
-        self.env = make_env(config.task, config.seed, config.action_repeat)
-        kill_at("start")
-        obs_dim = self.env.observation_spec().shape[0]
-        act_dim = self.env.action_spec().shape[0]
-        self.agent = make_agent(config.agent, obs_dim, act_dim, device=device, seed=config.seed)
-        self.replay = ReplayBuffer(config.replay_capacity, obs_dim, act_dim, seed=config.seed)
+        try:  # what is opened before a failure is closed: the stores, then the env
+            self.policy_store = CheckpointStore(paths.policy)
+            rng.seed_global_rngs(config.seed)
+            self.env = make_env(config.task, config.seed, config.action_repeat)
+            kill_at("start")
+            obs_dim = self.env.observation_spec().shape[0]
+            act_dim = self.env.action_spec().shape[0]
+            self.agent = make_agent(config.agent, obs_dim, act_dim, device=device, seed=config.seed)
+            self.replay = ReplayBuffer(config.replay_capacity, obs_dim, act_dim, seed=config.seed)
+        except BaseException:
+            self.close()
+            raise
         self.updates_per_agent_step = int(config.updates_per_env_step * config.action_repeat)
         self.loop = {"env_steps": 0, "episode": 0, "episode_return": 0.0, "episode_length": 0,
                      "needs_reset": True, "obs": None, "sums": {}, "counts": {}}
@@ -405,11 +409,13 @@ class Trainer:
             self._log(f"done: {self.loop['env_steps']} env steps")
             return 0
         finally:
-            if hasattr(self, "metrics"):
-                self.metrics.close()
-            self.full_store.close()
-            self.policy_store.close()
-            self.env.close()
+            self.close()
+
+    def close(self) -> None:
+        """Closes the metric logs, checkpoint stores and env, those opened so far."""
+        for name in ("metrics", "full_store", "policy_store", "env"):
+            if hasattr(self, name):
+                getattr(self, name).close()
 
 
 def main(argv: list[str]) -> None:
@@ -456,6 +462,9 @@ def main(argv: list[str]) -> None:
     except (CheckpointWriteError, OSError) as e:
         fail(paths, f"gac_dmc.train: error: {e}; earlier checkpoints are intact: free space or fix "
                     "permissions, then rerun the same command to resume")
+    except MemoryError as e:  # numpy's message names the array: the replay buffer, as a rule
+        fail(paths, f"gac_dmc.train: error: out of memory ({e}); a smaller "
+                    "--config.replay_capacity needs less, or free memory and rerun")
 
 
 def fail(paths: RunPaths, message: str) -> NoReturn:

@@ -14,6 +14,7 @@ from gac_dmc.agents.gac import greedy_exploration
 from gac_dmc.agents.oac import optimistic_mean
 from gac_dmc.checkpointing import CheckpointStore, split_tree
 from gac_dmc.envs import make_env
+from gac_dmc.episode import run_episode
 from gac_dmc.metrics import read_rows
 from gac_dmc.networks import Critic
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
@@ -360,19 +361,16 @@ def assert_trained_and_resumed(name, paths):
         assert tree["agent"]["drawn_at"] == 1000
 
 
-def acts_in_the_evaluators_episodes(path):
-    """A policy checkpoint that load_policy opens acts with finite actions through the first of
-    the evaluator's episodes (the evaluator itself is run on TD3 above)."""
+def scored_as_the_evaluator_scores(path):
+    """A policy checkpoint that load_policy opens plays the evaluator's first episode through
+    (run_episode refuses a non-finite action); the evaluator program itself is run on TD3 below."""
     agent, meta = load_policy(path)
     env = make_env(meta["config"]["task"], EVAL_SEED_BASE, meta["config"]["action_repeat"])
-    time_step = env.reset()
     try:
-        while not time_step.last():
-            action, _ = agent.act(time_step.observation, "eval")
-            assert np.isfinite(action).all()
-            time_step = env.step(action)
+        ret, steps = run_episode(env, agent)
     finally:
         env.close()
+    assert math.isfinite(ret) and steps == 1000
 
 
 @pytest.mark.slow
@@ -405,4 +403,4 @@ def test_baseline_trains_resumes_and_acts(tmp_path, capsys, name):
     paths = RunPaths(workdir)
     assert_trained_and_resumed(name, paths)
     for step in (0, 400, 800, 1200):
-        acts_in_the_evaluators_episodes(os.path.join(paths.policy, str(step)))
+        scored_as_the_evaluator_scores(os.path.join(paths.policy, str(step)))

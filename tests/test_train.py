@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train, tiny_config,
-                      train_command, train_here)
+                      train_command, train_here, trainer_here)
 from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.config import ConfigError
 from gac_dmc.metrics import TIMING_KEYS, read_rows
@@ -115,6 +115,28 @@ def test_a_second_trainer_on_the_same_workdir_is_refused(tmp_path):
     assert f"another trainer (pid {os.getpid()}) is running" in proc.stderr
 
 
+def test_a_replay_buffer_beyond_memory_is_one_line_and_closes_what_opened(tmp_path, monkeypatch):
+    """The Trainer closes the checkpoint stores it opened before the allocation failed, and main
+    turns the MemoryError into its one-line error, which FAILED keeps for launch/status.py."""
+    too_big = {"replay_capacity": 10**15}
+    closed, close = [], CheckpointStore.close
+    def spied_close(store):
+        closed.append(os.path.basename(store.directory))
+        close(store)
+    monkeypatch.setattr(CheckpointStore, "close", spied_close)
+    with pytest.raises(MemoryError):
+        with trainer_here(str(tmp_path / "here"), tiny_config(too_big)):
+            pass
+    assert closed == ["checkpoints", "policy"]
+    workdir = str(tmp_path / "run")
+    proc = run_train(workdir, "--config.replay_capacity=1000000000000000", check=False)
+    assert proc.returncode == 1
+    [line] = proc.stderr.strip().splitlines()
+    assert line.startswith("gac_dmc.train: error: out of memory (Unable to allocate ")
+    assert line.endswith("a smaller --config.replay_capacity needs less, or free memory and rerun")
+    assert json.load(open(RunPaths(workdir).failed))["error"] == line
+
+
 def _final_state(workdir):
     tree, _ = CheckpointStore(RunPaths(workdir).checkpoints, read_only=True).restore(1200)
     rows = [{k: v for k, v in r.items() if k not in TIMING_KEYS}
@@ -127,6 +149,15 @@ def _signalled_at(point: str, workdir: str, *overrides: str) -> subprocess.Compl
     return subprocess.run(train_command(workdir, *overrides), cwd=REPO, capture_output=True,
                           text=True, timeout=HANG_GUARD_S,
                           env={**os.environ, "GAC_DMC_KILL_AT": point})
+
+
+def test_a_kill_point_with_an_unknown_signal_is_refused_before_any_work(tmp_path):
+    workdir = str(tmp_path / "run")
+    proc = _signalled_at("start@HUP", workdir)
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
+        "GAC_DMC_KILL_AT=start@HUP: the signal after '@' is TERM or INT, or leave '@' out for "
+        "SIGKILL"]
+    assert not os.path.exists(workdir)
 
 
 @pytest.mark.parametrize("schedule", [
