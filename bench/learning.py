@@ -65,6 +65,9 @@ _COMMIT = flags.DEFINE_string(
     "commit", None, "Commit column of new rows; default: this checkout's HEAD (-dirty when its code "
     "is modified). Give it when the runs were trained by another checkout.")
 _MAX_PARALLEL = flags.DEFINE_integer("max_parallel", 2, "Runs at once (one core each).")
+_ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
+    "allow_config_change", False, "Resume runs whose config.json differs from the grid's: forks "
+    "of other runs (gac_dmc.fork) trained on with a changed field; passed to the sweep.")
 _TABLE_ONLY = flags.DEFINE_bool(
     "table_only", False, "Run nothing: record what local runs have scored, print the table.")
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "Print every run's commands (the sweep's dry run).")
@@ -119,7 +122,8 @@ def sweep_command() -> list[str]:
             f"--max_parallel={_MAX_PARALLEL.value}", "--threads_per_run=1",
             "--eval_flags=--num_episodes=10 --video_every=0",
             f"--config.num_env_steps={steps}", f"--config.eval_interval={interval}",
-            f"--config.checkpoint_interval={interval}", *overrides()]
+            f"--config.checkpoint_interval={interval}", *overrides(),
+            *(["--allow_config_change"] if _ALLOW_CONFIG_CHANGE.value else [])]
 
 
 def commit() -> str:

@@ -62,6 +62,12 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     assert dry.returncode == 0, dry.stderr
     assert f"--config={os.path.join(REPO, 'configs', 'gac_plus.py')}" in dry.stdout
     assert "--config.num_env_steps=100000" in dry.stdout and not os.listdir(tmp_path)
+    assert "--allow_config_change" not in dry.stdout
+    forks = subprocess.run([sys.executable, script, *common, "--dry_run", "--allow_config_change"],
+                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+    assert forks.returncode == 0, forks.stderr
+    trainers = [line for line in forks.stdout.splitlines() if "gac_dmc.train" in line]
+    assert len(trainers) == 6 and all(t.endswith(" --allow_config_change") for t in trainers)
     # Precision follows the hardware unless given; the variant names bf16 exactly when it is on.
     from gac_dmc.device import native_bf16, resolve_device
 

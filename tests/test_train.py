@@ -11,8 +11,8 @@ import subprocess
 import numpy as np
 import pytest
 
-from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_train, tiny_config,
-                      train_command, train_here, trainer_here)
+from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_module, run_train,
+                      tiny_config, train_command, train_here, trainer_here)
 from gac_dmc.checkpointing import CheckpointStore
 from gac_dmc.config import ConfigError
 from gac_dmc.metrics import TIMING_KEYS, read_rows
@@ -142,6 +142,46 @@ def _final_state(workdir):
     rows = [{k: v for k, v in r.items() if k not in TIMING_KEYS}
             for r in read_rows(RunPaths(workdir).train_metrics)]
     return tree, rows
+
+
+def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tiny_run, tmp_path):
+    """gac_dmc.fork at the full checkpoint 800 of the tiny run, then trained with the same config:
+    the result is the tiny run's at 1200, bit for bit. Score rows and videos up to 800 come along
+    (rows as the evaluator writes them; the tiny run was never scored)."""
+    source = str(tmp_path / "source")
+    shutil.copytree(tiny_run, source)
+    paths = RunPaths(source)
+    os.makedirs(paths.eval_videos)
+    for step, mean in ((400, 5.0), (800, 3.0), (1200, 9.0)):
+        with open(paths.eval_scores, "a") as f:
+            f.write(json.dumps({"step": step, "status": "ok", "return_mean": mean,
+                                "video": f"videos/{step}.mp4"}) + "\n")
+        with open(os.path.join(paths.eval_videos, f"{step}.mp4"), "wb") as f:
+            f.write(b"mp4")
+    fork = str(tmp_path / "fork")
+    proc = run_module("gac_dmc.fork", f"--run={source}", "--step=800", f"--workdir={fork}")
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith(f"forked {source} at env step 800 into {fork}\n")
+    forked = RunPaths(fork)
+    assert CheckpointStore(forked.checkpoints, read_only=True).steps() == [800]
+    assert CheckpointStore(forked.policy, read_only=True).steps() == [0, 400, 800]
+    assert [r["step"] for r in read_rows(forked.eval_scores)] == [400, 800]
+    assert sorted(os.listdir(forked.eval_videos)) == ["400.mp4", "800.mp4"]
+    assert json.load(open(forked.eval_best)) == {"step": 400, "return_mean": 5.0}
+    assert json.load(open(os.path.join(fork, "forked_from.json")))["step"] == 800
+    assert not os.path.exists(forked.done)
+    assert train_here(fork, tiny_config()) == 0
+    assert_same(_final_state(fork), _final_state(tiny_run))
+    # A step the run no longer keeps, and a folder already in use, are refused with one line.
+    for args, message in (
+            (("--step=400", f"--workdir={tmp_path / 'other'}"),
+             "gac_dmc.fork: error: no full checkpoint at step 400; there are: 800, 1200"),
+            (("--step=800", f"--workdir={fork}"),
+             f"gac_dmc.fork: error: --workdir={fork} exists and is not empty; a fork starts a "
+             "new folder")):
+        proc = run_module("gac_dmc.fork", f"--run={source}", *args)
+        assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [message]
+    assert not os.path.exists(tmp_path / "other")
 
 
 def _signalled_at(point: str, workdir: str, *overrides: str) -> subprocess.CompletedProcess:
