@@ -4,11 +4,16 @@ boundaries. Flag-free, so tests and tools score a policy exactly as the evaluato
 from __future__ import annotations
 
 import contextlib
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
 import numpy as np
 
 from gac_dmc.kill_points import kill_at
+
+if TYPE_CHECKING:
+    from gac_dmc.agents.base import ActorCritic
+    from gac_dmc.envs import Wrapper
+    from gac_dmc.video import Mp4Writer
 
 
 class CtrlC:
@@ -21,18 +26,21 @@ class CtrlC:
 
     @classmethod
     def handle(cls, signum: int, frame: object) -> None:
+        """SIGINT's handler: raises now, or marks the Ctrl-C for the next check."""
         if not cls.deferring:
             raise KeyboardInterrupt
         cls.pending = True
 
     @classmethod
     def check(cls) -> None:
+        """Raises the Ctrl-C that came while deferred: at an env-step boundary."""
         if cls.pending:
             raise KeyboardInterrupt
 
     @classmethod
     @contextlib.contextmanager
     def deferred(cls) -> Iterator[None]:
+        """Holds Ctrl-C back inside the block, then acts on one that came."""
         cls.deferring = True
         try:
             yield
@@ -41,7 +49,8 @@ class CtrlC:
         cls.check()
 
 
-def run_episode(env, agent, video=None, camera_id: int = 0, height: int = 0, width: int = 0,
+def run_episode(env: Wrapper, agent: ActorCritic, video: Mp4Writer | None = None,
+                camera_id: int = 0, height: int = 0, width: int = 0,
                 step: int = 0) -> tuple[float, int]:
     """One deterministic episode; returns (return, env steps) and feeds frames to `video`.
     `step`, the checkpoint's, names the episode's kill points (WORKSPACE.md's test hook)."""

@@ -116,7 +116,7 @@ class Evaluator:
 
     def __init__(self, paths: RunPaths):
         from gac_dmc.config import read_saved
-        from gac_dmc.metrics import MetricsWriter, read_rows, score_row_problem
+        from gac_dmc.metrics import MetricsWriter, best_score, read_rows, score_row_problem
         from gac_dmc.video import remove_partial_videos
 
         self.paths = paths
@@ -126,8 +126,7 @@ class Evaluator:
         self._lock = acquire_lock(paths.eval_lock, holder="evaluator")
         rows = read_rows(paths.eval_scores, score_row_problem)
         self.scored = {r["step"] for r in rows}
-        ok = [r for r in rows if r["status"] == "ok"]
-        self.best = max(ok, key=lambda r: r["return_mean"], default=None)
+        self.best = best_score(rows)
         remove_partial_videos(paths.eval_videos)
         # Rewrites the rows read above without a row torn by a kill, then appends.
         self.writer = MetricsWriter(paths.eval_scores, paths.eval_tensorboard,

@@ -9,7 +9,7 @@ metric rows, evaluation scores and videos up to it, and config.json as that chec
 under; `forked_from.json` names the source. Training it resumes there, as a resume of the source
 would, under whatever config the train command gives (the change is logged in
 config_changes.jsonl), so the two runs share their history up to `step` bit for bit and differ
-only by the change after it: half the cost of a second run from scratch, and a paired comparison.
+only by the change after it: a paired comparison that costs only the steps after `step`.
 """
 
 from __future__ import annotations
@@ -20,10 +20,11 @@ import shutil
 
 from absl import flags
 
-from gac_dmc.checkpointing import finalized_steps, read_metadata, requested_steps
+from gac_dmc.checkpointing import CheckpointError, finalized_steps, requested_steps, restore_path
 from gac_dmc.cli import run_app, run_reader_main
-from gac_dmc.metrics import read_rows, score_row_problem, truncate_rows
-from gac_dmc.workdir import RunPaths, read_json, write_json_atomic
+from gac_dmc.metrics import (best_score, first_reward_step, read_rows, score_row_problem,
+                             train_row_problem, write_rows)
+from gac_dmc.workdir import RunPaths, run_folder_above, write_json_atomic
 
 _PROG = "gac_dmc.fork"
 
@@ -33,23 +34,34 @@ _WORKDIR = flags.DEFINE_string("workdir", None, "New run folder; must not exist 
 
 
 def fork_run(source: str, step: int, workdir: str) -> RunPaths:
-    """Writes the fork of `source` at full checkpoint `step` into `workdir`, whole or not at all
-    (it is assembled beside `workdir` and renamed into place)."""
+    """Writes the fork of `source` at full checkpoint `step` into `workdir`, whole or not at all:
+    it is assembled in `<workdir>.fork-tmp` (a leftover of a killed fork is replaced) and renamed
+    into place once its checkpoint reads back intact."""
     src, dst = RunPaths(os.path.abspath(source)), RunPaths(os.path.abspath(workdir))
     if not os.path.isfile(src.config):
         raise ValueError(f"--run={source} is not a run folder (no config.json)")
-    if os.path.commonpath([src.root, dst.root]) == src.root:
-        raise ValueError(f"--workdir={workdir} is inside the run it forks; choose a folder outside")
+    above = run_folder_above(dst.root)
+    if above:
+        raise ValueError(f"--workdir={workdir} is inside the run folder {above}; choose a folder "
+                         "outside it")
     if os.path.lexists(dst.root) and (not os.path.isdir(dst.root) or os.listdir(dst.root)):
         raise ValueError(f"--workdir={workdir} exists and is not empty; a fork starts a new folder")
     requested_steps(src.checkpoints, step, "full")
-    config = read_metadata(os.path.join(src.checkpoints, str(step)))["config"]
+    # Read before anything is copied: a damaged line is reported in the source, where it is fixed.
+    train_rows = [r for r in read_rows(src.train_metrics, train_row_problem) if r["step"] <= step]
+    scores = [r for r in read_rows(src.eval_scores, score_row_problem) if r["step"] <= step]
+    videos = [r["video"] for r in scores if _is_video(r.get("video"))]
 
-    new = RunPaths(f"{dst.root}.fork-tmp{os.getpid()}")
+    new = RunPaths(f"{dst.root}.fork-tmp")
     shutil.rmtree(new.root, ignore_errors=True)
     try:
-        shutil.copytree(os.path.join(src.checkpoints, str(step)),
-                        os.path.join(new.checkpoints, str(step)))
+        checkpoint = os.path.join(new.checkpoints, str(step))
+        shutil.copytree(os.path.join(src.checkpoints, str(step)), checkpoint)
+        try:  # the source's trainer may have deleted it, file by file, while it was copied
+            _, metadata = restore_path(checkpoint)
+        except CheckpointError as e:
+            raise ValueError(f"full checkpoint {step} of {source} did not copy whole ({e}); it "
+                             "may have been deleted meanwhile: fork a newer step") from None
         os.makedirs(new.policy)
         for kept in finalized_steps(src.policy):
             if kept <= step:
@@ -58,28 +70,28 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
         for folder in (src.train_tensorboard, src.eval_tensorboard):  # writers purge past `step`
             if os.path.isdir(folder):
                 shutil.copytree(folder, new.root + folder[len(src.root):])
-        _copy_rows(src.train_metrics, new.train_metrics, step)
-        if os.path.isfile(src.first_reward) and read_json(src.first_reward)["env_steps"] <= step:
+        for path, rows in ((new.train_metrics, train_rows), (new.eval_scores, scores)):
+            if rows:
+                os.makedirs(os.path.dirname(path), exist_ok=True)
+                write_rows(path, rows)
+        reward_step = first_reward_step(src.first_reward)
+        if reward_step is not None and reward_step <= step:
+            os.makedirs(os.path.dirname(new.first_reward), exist_ok=True)
             shutil.copy2(src.first_reward, new.first_reward)
-        _copy_rows(src.eval_scores, new.eval_scores, step)
-        scored = read_rows(new.eval_scores, score_row_problem)
-        ok = [r for r in scored if r["status"] == "ok"]
-        if ok:  # as the evaluator keeps it: the best mean return so far
-            best = max(ok, key=lambda r: r["return_mean"])
+        best = best_score(scores)
+        if best:
             write_json_atomic(new.eval_best, {"step": best["step"],
                                               "return_mean": best["return_mean"]})
-        for row in scored:  # a video deleted by hand stays deleted
-            if row.get("video") and os.path.isfile(os.path.join(src.eval_dir, row["video"])):
+        for video in videos:
+            if os.path.isfile(os.path.join(src.eval_dir, video)):  # one deleted by hand stays so
                 os.makedirs(new.eval_videos, exist_ok=True)
-                shutil.copy2(os.path.join(src.eval_dir, row["video"]),
-                             os.path.join(new.eval_dir, row["video"]))
-        write_json_atomic(new.config, config)
-        write_json_atomic(os.path.join(new.root, "forked_from.json"), {
+                shutil.copy2(os.path.join(src.eval_dir, video), os.path.join(new.eval_dir, video))
+        write_json_atomic(new.config, metadata["config"])
+        write_json_atomic(new.forked_from, {
             "run": src.root, "step": step,
             "forked_at": datetime.datetime.now(datetime.timezone.utc).isoformat()})
         if os.path.isdir(dst.root):
             os.rmdir(dst.root)  # empty, checked above
-        os.makedirs(os.path.dirname(dst.root), exist_ok=True)
         os.rename(new.root, dst.root)
     except BaseException:
         shutil.rmtree(new.root, ignore_errors=True)
@@ -87,12 +99,10 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
     return dst
 
 
-def _copy_rows(src: str, dst: str, step: int) -> None:
-    """A JSON-lines file's rows up to `step`, if the source has the file."""
-    if os.path.isfile(src):
-        os.makedirs(os.path.dirname(dst), exist_ok=True)
-        shutil.copy2(src, dst)
-        truncate_rows(dst, step)
+def _is_video(path: object) -> bool:
+    """Whether a score row's `video` names a file of eval/videos (rows are read, not trusted)."""
+    return (isinstance(path, str) and os.path.dirname(path) == "videos"
+            and os.path.basename(path) not in ("", ".", ".."))
 
 
 def _work() -> list[str]:
@@ -101,8 +111,9 @@ def _work() -> list[str]:
                          "--workdir=<new run folder>")
     dst = fork_run(_RUN.value, _STEP.value, _WORKDIR.value)
     return [f"forked {os.path.abspath(_RUN.value)} at env step {_STEP.value} into {dst.root}",
-            f"train it with: python -m gac_dmc.train --workdir={_WORKDIR.value} --config=<config> "
-            "<the changed --config.* fields> --allow_config_change"]
+            f"train it with the source's command and the change: python -m gac_dmc.train "
+            f"--workdir={_WORKDIR.value} --config=<its config> <its --config.* overrides> "
+            "<the changed fields> --allow_config_change (the trainer prints what changed)"]
 
 
 if __name__ == "__main__":

@@ -50,6 +50,23 @@ def score_row_problem(row: Any) -> str | None:
     return problem
 
 
+def best_score(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The scored row with the highest mean return (best.json's), or None before one is ok."""
+    return max((r for r in rows if r["status"] == "ok"), key=lambda r: r["return_mean"],
+               default=None)
+
+
+def first_reward_step(path: str) -> int | None:
+    """The env step of a run's first-reward record; None without one or for a damaged one,
+    which the results CSV reader reports."""
+    try:
+        with open(path) as f:
+            step = json.load(f)["env_steps"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return step if isinstance(step, int) and not isinstance(step, bool) else None
+
+
 def read_rows(path: str, row_problem: Callable[[Any], str | None] = step_row_problem
               ) -> list[dict[str, Any]]:
     """All rows. A torn last line (a kill during a write leaves it without its newline) is
@@ -77,7 +94,11 @@ def read_rows(path: str, row_problem: Callable[[Any], str | None] = step_row_pro
 
 def truncate_rows(path: str, last_step: int) -> None:
     """Keeps rows with step <= last_step, replacing the file atomically."""
-    rows = [r for r in read_rows(path) if r["step"] <= last_step]
+    write_rows(path, [r for r in read_rows(path) if r["step"] <= last_step])
+
+
+def write_rows(path: str, rows: list[dict[str, Any]]) -> None:
+    """Writes `rows` as the JSON-lines file at `path`, replacing it atomically."""
     with open_new(path + ".tmp") as f:
         for row in rows:
             f.write(json.dumps(row) + "\n")

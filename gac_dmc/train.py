@@ -25,9 +25,10 @@ from gac_dmc.config import ConfigError, config_to_dict, require_config_file, val
 from gac_dmc.device import resolve_device, slow_bf16_warning
 from gac_dmc.gl import GLConfigError, select_mujoco_gl
 from gac_dmc.kill_points import kill_at
+from gac_dmc.metrics import first_reward_step
 from gac_dmc.progress import RemainingTime
-from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, prepare_workdir, read_json,
-                             record_config_change, write_json_atomic)
+from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, describe_changes,
+                             prepare_workdir, record_config_change, write_json_atomic)
 
 
 def define_flags() -> None:
@@ -190,19 +191,19 @@ class Trainer:
             self._first_reward_from_replay()
             self._log(f"resumed from full checkpoint at env step {step}")
             return step
+        if os.path.exists(self.paths.forked_from):  # policies and scores up to the fork are there
+            raise IncompatibleCheckpoint(
+                f"{self.paths.checkpoints} holds no readable full checkpoint, and this folder is a "
+                "fork (forked_from.json): training from step 0 would mix two histories; fork the "
+                "run again into a new folder")
         self._forget_first_reward_after(0)
         return 0
 
     def _forget_first_reward_after(self, step: int) -> None:
         """A first reward recorded after the checkpoint belongs to a history the resume discards
         (one taken on other threads or hardware may not come back): it is recorded anew."""
-        path = self.paths.first_reward
-        try:
-            later = self._first_reward_seen and read_json(path)["env_steps"] > step
-        except (ValueError, KeyError, TypeError):  # damaged: the results CSV reader says so
-            later = False
-        if later:
-            os.unlink(path)
+        if self._first_reward_seen and (first_reward_step(self.paths.first_reward) or 0) > step:
+            os.unlink(self.paths.first_reward)
             self._first_reward_seen = False
 
     def _first_reward_from_replay(self) -> None:
@@ -383,6 +384,7 @@ class Trainer:
             start = self.restore()
             if self.config_change:
                 record_config_change(self.paths, self.config, self.config_change)
+                self._log(f"config changed on resume: {describe_changes(self.config_change)}")
             if self.stop.signum is not None:  # while starting: nothing trained, nothing to save
                 return self._stopped()
             self.metrics = MetricsWriter(self.paths.train_metrics, self.paths.train_tensorboard,
@@ -463,8 +465,8 @@ def main(argv: list[str]) -> None:
         fail(paths, f"gac_dmc.train: error: {e}; earlier checkpoints are intact: free space or fix "
                     "permissions, then rerun the same command to resume")
     except MemoryError as e:  # numpy's message names the array: the replay buffer, as a rule
-        fail(paths, f"gac_dmc.train: error: out of memory ({e}); a smaller "
-                    "--config.replay_capacity needs less, or free memory and rerun")
+        fail(paths, f"gac_dmc.train: error: out of memory ({e}); free memory and rerun, or "
+                    "start a new run with a smaller --config.replay_capacity")
 
 
 def fail(paths: RunPaths, message: str) -> NoReturn:

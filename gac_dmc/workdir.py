@@ -37,6 +37,10 @@ class RunPaths:
         return self._join("policy")
 
     @property
+    def forked_from(self) -> str:
+        return self._join("forked_from.json")
+
+    @property
     def train_metrics(self) -> str:
         return self._join("metrics", "train.jsonl")
 
@@ -189,12 +193,10 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool
     from gac_dmc.config import ConfigError, config_to_dict, read_saved
 
     paths = RunPaths(os.path.abspath(workdir))
-    parent = os.path.dirname(paths.root)
-    while parent != os.path.dirname(parent):
-        if _is_run_folder(parent):
-            raise ConfigError(f"workdir {workdir} is inside the run folder {parent}, where no "
-                              "tool would find it; choose a folder outside it")
-        parent = os.path.dirname(parent)
+    above = run_folder_above(paths.root)
+    if above:
+        raise ConfigError(f"workdir {workdir} is inside the run folder {above}, where no tool "
+                          "would find it; choose a folder outside it")
     below = None if os.path.exists(paths.config) else _run_folder_below(paths.root)
     if below:
         raise ConfigError(f"workdir {workdir} holds the run folder {below}: a run there would hide "
@@ -222,6 +224,16 @@ def prepare_workdir(config: Any, workdir: str, allow_config_change: bool
 def _is_run_folder(folder: str) -> bool:
     paths = RunPaths(folder)
     return os.path.isfile(paths.config) and os.path.isfile(paths.lock)
+
+
+def run_folder_above(folder: str) -> str | None:
+    """The run folder that `folder` lies inside, at any depth, or None."""
+    parent = os.path.dirname(os.path.abspath(folder))
+    while parent != os.path.dirname(parent):
+        if _is_run_folder(parent):
+            return parent
+        parent = os.path.dirname(parent)
+    return None
 
 
 def _run_folder_below(folder: str, depth: int = 3) -> str | None:

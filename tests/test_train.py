@@ -13,8 +13,9 @@ import pytest
 
 from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_module, run_train,
                       tiny_config, train_command, train_here, trainer_here)
-from gac_dmc.checkpointing import CheckpointStore
+from gac_dmc.checkpointing import CheckpointStore, IncompatibleCheckpoint
 from gac_dmc.config import ConfigError
+from gac_dmc.fork import fork_run
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock, prepare_workdir
 
@@ -95,8 +96,9 @@ def test_resume_with_another_config_is_refused_unless_allowed(tmp_path):
     # A metrics folder deleted by hand comes back, first-reward record included (from the replay).
     first = json.load(open(RunPaths(workdir).first_reward))
     shutil.rmtree(os.path.dirname(RunPaths(workdir).first_reward))
-    run_train(workdir, "--config.num_env_steps=800", "--config.warmup_steps=200",
-              "--allow_config_change")
+    proc = run_train(workdir, "--config.num_env_steps=800", "--config.warmup_steps=200",
+                     "--allow_config_change")
+    assert "] config changed on resume: num_env_steps: 400 -> 800\n" in proc.stdout
     assert os.path.exists(RunPaths(workdir).done)
     assert json.load(open(RunPaths(workdir).first_reward))["env_steps"] == first["env_steps"]
     changes = [json.loads(line) for line in open(RunPaths(workdir).config_changes)]
@@ -133,7 +135,8 @@ def test_a_replay_buffer_beyond_memory_is_one_line_and_closes_what_opened(tmp_pa
     assert proc.returncode == 1
     [line] = proc.stderr.strip().splitlines()
     assert line.startswith("gac_dmc.train: error: out of memory (Unable to allocate ")
-    assert line.endswith("a smaller --config.replay_capacity needs less, or free memory and rerun")
+    assert line.endswith("free memory and rerun, or start a new run with a smaller "
+                         "--config.replay_capacity")
     assert json.load(open(RunPaths(workdir).failed))["error"] == line
 
 
@@ -152,11 +155,12 @@ def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tin
     shutil.copytree(tiny_run, source)
     paths = RunPaths(source)
     os.makedirs(paths.eval_videos)
-    for step, mean in ((400, 5.0), (800, 3.0), (1200, 9.0)):
+    for step, mean, video in ((400, 5.0, "videos/400.mp4"), (800, 3.0, "../800.mp4"),
+                              (1200, 9.0, "videos/1200.mp4")):  # a row's path is not trusted
         with open(paths.eval_scores, "a") as f:
             f.write(json.dumps({"step": step, "status": "ok", "return_mean": mean,
-                                "video": f"videos/{step}.mp4"}) + "\n")
-        with open(os.path.join(paths.eval_videos, f"{step}.mp4"), "wb") as f:
+                                "video": video}) + "\n")
+        with open(os.path.join(paths.eval_dir, video), "wb") as f:
             f.write(b"mp4")
     fork = str(tmp_path / "fork")
     proc = run_module("gac_dmc.fork", f"--run={source}", "--step=800", f"--workdir={fork}")
@@ -166,7 +170,8 @@ def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tin
     assert CheckpointStore(forked.checkpoints, read_only=True).steps() == [800]
     assert CheckpointStore(forked.policy, read_only=True).steps() == [0, 400, 800]
     assert [r["step"] for r in read_rows(forked.eval_scores)] == [400, 800]
-    assert sorted(os.listdir(forked.eval_videos)) == ["400.mp4", "800.mp4"]
+    assert os.listdir(forked.eval_videos) == ["400.mp4"]
+    assert not os.path.exists(os.path.join(fork, "800.mp4"))
     assert json.load(open(forked.eval_best)) == {"step": 400, "return_mean": 5.0}
     assert json.load(open(os.path.join(fork, "forked_from.json")))["step"] == 800
     assert not os.path.exists(forked.done)
@@ -182,6 +187,11 @@ def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tin
         proc = run_module("gac_dmc.fork", f"--run={source}", *args)
         assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [message]
     assert not os.path.exists(tmp_path / "other")
+    # A fork whose checkpoint is unreadable is not trained from step 0 under its copied history.
+    broken = fork_run(source, 800, str(tmp_path / "broken"))
+    shutil.rmtree(os.path.join(broken.checkpoints, "800", "arrays"))
+    with pytest.raises(IncompatibleCheckpoint, match="this folder is a fork"):
+        train_here(broken.root, tiny_config())
 
 
 def _signalled_at(point: str, workdir: str, *overrides: str) -> subprocess.CompletedProcess:
