@@ -3,6 +3,8 @@
   python bench/learning.py                  # run (or continue) the grid, then print its table
   python bench/learning.py --table_only     # the table, from bench/results/learning.csv
   python bench/learning.py --config=configs/gac_plus.py --override=--config.agent.bf16=true
+  python bench/learning.py --config=configs/gac_plus.py --override=--config.reset_interval=0 \
+      --fork_from=runs/bench/gac_plus --fork_step=50000   # the same runs, changed from 50k on
 
 Runs go through launch/sweep.py (trainer + evaluator per run, resumable) into local run folders
 (git-ignored, under runs/bench/ by default), so a grid cut off by a crash or a time limit is finished
@@ -21,10 +23,12 @@ import sys
 from absl import flags
 
 from gac_dmc import results
+from gac_dmc.checkpointing import CheckpointError
 from gac_dmc.cli import parse_seeds, run_app
 from gac_dmc.config import ConfigError, read_saved, require_config_file
 from gac_dmc.curves import require_rows
 from gac_dmc.envs import published_task
+from gac_dmc.fork import fork_run
 from gac_dmc.metrics import RowsError
 from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
                             table)
@@ -66,8 +70,14 @@ _COMMIT = flags.DEFINE_string(
     "is modified). Give it when the runs were trained by another checkout.")
 _MAX_PARALLEL = flags.DEFINE_integer("max_parallel", 2, "Runs at once (one core each).")
 _ALLOW_CONFIG_CHANGE = flags.DEFINE_bool(
-    "allow_config_change", False, "Resume runs whose config.json differs from the grid's: forks "
-    "of other runs (gac_dmc.fork) trained on with a changed field; passed to the sweep.")
+    "allow_config_change", False, "Resume runs whose config.json differs from the grid's, such as "
+    "forks of other runs trained on with a changed field; passed to the sweep.")
+_FORK_FROM = flags.DEFINE_string(
+    "fork_from", None, "Root of another grid: each run not yet in --root starts as the fork "
+    "(gac_dmc.fork) of that grid's run of the same task, agent and seed at --fork_step, and trains "
+    "on under this grid's config (implies --allow_config_change).")
+_FORK_STEP = flags.DEFINE_integer("fork_step", None, "With --fork_from: the full checkpoint to "
+                                  "fork at (the source runs must still keep it).")
 _TABLE_ONLY = flags.DEFINE_bool(
     "table_only", False, "Run nothing: record what local runs have scored, print the table.")
 _DRY_RUN = flags.DEFINE_bool("dry_run", False, "Print every run's commands (the sweep's dry run).")
@@ -123,7 +133,25 @@ def sweep_command() -> list[str]:
             "--eval_flags=--num_episodes=10 --video_every=0",
             f"--config.num_env_steps={steps}", f"--config.eval_interval={interval}",
             f"--config.checkpoint_interval={interval}", *overrides(),
-            *(["--allow_config_change"] if _ALLOW_CONFIG_CHANGE.value else [])]
+            *(["--allow_config_change"] if _ALLOW_CONFIG_CHANGE.value or _FORK_FROM.value
+              else [])]
+
+
+def forks() -> list[tuple[str, str]]:
+    """(source run, new run folder) of every run of the grid that --fork_from is to start."""
+    if (_FORK_FROM.value is None) != (_FORK_STEP.value is None):
+        raise ConfigError("--fork_from and --fork_step go together: the grid to fork and the step")
+    if _FORK_FROM.value is None:
+        return []
+    pairs = []
+    for task in _TASKS.value:
+        for agent in _AGENTS.value:
+            for seed in parse_seeds(_SEEDS.value):
+                run = os.path.join(task, agent, f"seed{seed}")
+                if not os.path.exists(os.path.join(root(), run, "config.json")):
+                    pairs.append((os.path.join(os.path.abspath(_FORK_FROM.value), run),
+                                  os.path.join(root(), run)))
+    return pairs
 
 
 def commit() -> str:
@@ -217,12 +245,17 @@ def main(argv: list[str]) -> None:
             sys.exit(f"bench/learning.py: error: --variant={variant()!r} joins variants with "
                      "' + ', which only --table_only reads (no grid, no --dry_run); name one "
                      "variant to run")
+        to_fork = [] if _TABLE_ONLY.value else forks()
         if _DRY_RUN.value:
+            for source, workdir in to_fork:
+                print(f"fork {source} at env step {_FORK_STEP.value} into {workdir}")
             sys.exit(subprocess.call([*sweep_command(), "--dry_run"], cwd=REPO))
         if _TABLE_ONLY.value:
             if os.path.isdir(root()) and not joined:
                 record(commit())
         else:
+            for source, workdir in to_fork:  # each whole or not at all: a rerun forks the rest
+                fork_run(source, _FORK_STEP.value, workdir)
             run_grid()
         every_row = results.read(_RESULTS.value)
         rows = results.select(every_row, benchmark=_BENCHMARK.value,
@@ -236,7 +269,7 @@ def main(argv: list[str]) -> None:
                 sources = results.variant_sources(rows, spec)  # the same runs in both tables
                 rows += results.join_variants(rows, spec, sources)
                 first_rewards += results.join_variants(first_rewards, spec, sources)
-    except (results.ResultsError, ConfigError, RowsError) as e:
+    except (results.ResultsError, ConfigError, RowsError, ValueError, CheckpointError) as e:
         sys.exit(f"bench/learning.py: error: {e}")
     tasks = [published_task(t) for t in _TASKS.value]  # as the rows and anchors spell them
     print(f"Final evaluation return at {steps} env steps ({_RESULTS.value}, variant "

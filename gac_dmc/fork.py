@@ -28,9 +28,6 @@ from gac_dmc.workdir import RunPaths, run_folder_above, write_json_atomic
 
 _PROG = "gac_dmc.fork"
 
-_RUN = flags.DEFINE_string("run", None, "Run folder to fork (written by gac_dmc.train).")
-_STEP = flags.DEFINE_integer("step", None, "Env step of the full checkpoint to fork at.")
-_WORKDIR = flags.DEFINE_string("workdir", None, "New run folder; must not exist or be empty.")
 
 
 def fork_run(source: str, step: int, workdir: str) -> RunPaths:
@@ -106,15 +103,19 @@ def _is_video(path: object) -> bool:
 
 
 def _work() -> list[str]:
-    if not (_RUN.value and _STEP.value is not None and _WORKDIR.value):
+    run, step, workdir = (flags.FLAGS[name].value for name in ("run", "step", "workdir"))
+    if not (run and step is not None and workdir):
         raise ValueError("pass --run=<run folder>, --step=<full checkpoint step> and "
                          "--workdir=<new run folder>")
-    dst = fork_run(_RUN.value, _STEP.value, _WORKDIR.value)
-    return [f"forked {os.path.abspath(_RUN.value)} at env step {_STEP.value} into {dst.root}",
+    dst = fork_run(run, step, workdir)
+    return [f"forked {os.path.abspath(run)} at env step {step} into {dst.root}",
             f"train it with the source's command and the change: python -m gac_dmc.train "
-            f"--workdir={_WORKDIR.value} --config=<its config> <its --config.* overrides> "
+            f"--workdir={workdir} --config=<its config> <its --config.* overrides> "
             "<the changed fields> --allow_config_change (the trainer prints what changed)"]
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # the flags only here: bench/learning.py imports fork_run
+    flags.DEFINE_string("run", None, "Run folder to fork (written by gac_dmc.train).")
+    flags.DEFINE_integer("step", None, "Env step of the full checkpoint to fork at.")
+    flags.DEFINE_string("workdir", None, "New run folder; must not exist or be empty.")
     run_app(run_reader_main(_PROG, _work), _PROG)

@@ -63,11 +63,22 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
     assert f"--config={os.path.join(REPO, 'configs', 'gac_plus.py')}" in dry.stdout
     assert "--config.num_env_steps=100000" in dry.stdout and not os.listdir(tmp_path)
     assert "--allow_config_change" not in dry.stdout
-    forks = subprocess.run([sys.executable, script, *common, "--dry_run", "--allow_config_change"],
+    # A grid of forks: each run not yet in --root is forked from the other grid's, then resumed
+    # under this config; the step goes with the grid.
+    forks = subprocess.run([sys.executable, script, *common, "--dry_run", "--seeds=0",
+                            "--fork_from=other", "--fork_step=50000"],
                            capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
     assert forks.returncode == 0, forks.stderr
+    assert [line for line in forks.stdout.splitlines() if line.startswith("fork ")] == [
+        f"fork {os.path.join(REPO, 'other', 'walker-run', agent, 'seed0')} at env step 50000 "
+        f"into {tmp_path / 'runs' / 'walker-run' / agent / 'seed0'}" for agent in ("gac", "sac")]
     trainers = [line for line in forks.stdout.splitlines() if "gac_dmc.train" in line]
-    assert len(trainers) == 6 and all(t.endswith(" --allow_config_change") for t in trainers)
+    assert len(trainers) == 2 and all(t.endswith(" --allow_config_change") for t in trainers)
+    alone = subprocess.run([sys.executable, script, *common, "--dry_run", "--fork_from=other"],
+                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
+    assert alone.returncode == 1 and alone.stderr.strip().splitlines() == [
+        "bench/learning.py: error: --fork_from and --fork_step go together: the grid to fork and "
+        "the step"]
     # Precision follows the hardware unless given; the variant names bf16 exactly when it is on.
     from gac_dmc.device import native_bf16, resolve_device
 
