@@ -293,8 +293,9 @@ def main(argv: list[str]) -> None:
         print(first)
     if versus:
         other = f"{_VERSUS_AGENT.value} of" if _VERSUS_AGENT.value else "itself in"
-        print(f"\nEach agent minus {other} variant {versus!r}, with 95% Welch "
-              "intervals:\n")
+        print(f"\nEach agent minus {other} variant {versus!r}, with 95% Welch intervals "
+              "and, over the seeds both hold, paired t intervals (the test for forks of the same "
+              "runs):\n")
         pairs = [((a, variant()), (_VERSUS_AGENT.value or a, versus)) for a in agents]
         print(differences(rows, tasks, [(x, y) for x, y in pairs if x != y], steps))
 

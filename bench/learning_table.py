@@ -49,6 +49,21 @@ def welch_interval(ours: np.ndarray, anchor: Anchor, confidence: float = 0.95
     return float(diff), float(diff - half), float(diff + half)
 
 
+def paired_interval(ours: dict[int, float], other: dict[int, float], confidence: float = 0.95
+                    ) -> tuple[float, float, float, int] | None:
+    """Ours minus other seed by seed, over the seeds both hold: the mean difference, its t
+    interval and the number of seeds (None under 2). The test for runs that share each seed's
+    history, such as forks of the same runs, where the spread between seeds would swamp Welch's."""
+    from scipy import stats
+
+    seeds = sorted(set(ours) & set(other))
+    if len(seeds) < 2:
+        return None
+    d = np.array([ours[s] - other[s] for s in seeds])
+    half = stats.t.ppf(0.5 + confidence / 2, len(d) - 1) * d.std(ddof=1) / np.sqrt(len(d))
+    return float(d.mean()), float(d.mean() - half), float(d.mean() + half), len(d)
+
+
 def _interval(diff: float, low: float, high: float) -> str:
     return f"{diff:+.1f} [{low:+.1f}, {high:+.1f}]"
 
@@ -76,7 +91,8 @@ def anchor_comparison(rows: Rows, tasks: list[str], agents: list[str], variant: 
 def differences(rows: Rows, tasks: list[str], pairs: list[tuple[Cell, Cell]],
                 env_steps: int) -> str:
     """Markdown: for each pair (a, b), a's mean minus b's with the 95% Welch interval over both
-    seed sets, per task; then both means over the tasks and a's relative to b's."""
+    seed sets, and the paired one over the seeds both hold, per task; then both means over the
+    tasks and a's relative to b's."""
     def name(cell: Cell) -> str:
         return f"{cell[0]} ({cell[1]})"
 
@@ -86,14 +102,18 @@ def differences(rows: Rows, tasks: list[str], pairs: list[tuple[Cell, Cell]],
     for task in tasks:
         cells = [task]
         for i, (a, b) in enumerate(pairs):
-            ours = np.array(list(final_returns(rows, task, a, env_steps).values()))
-            other = np.array(list(final_returns(rows, task, b, env_steps).values()))
+            by_seed = final_returns(rows, task, a, env_steps)
+            other_by_seed = final_returns(rows, task, b, env_steps)
+            ours, other = np.array(list(by_seed.values())), np.array(list(other_by_seed.values()))
             if len(ours) < 2 or len(other) < 2:
                 cells.append("-")
                 continue
             means[i].append((ours.mean(), other.mean()))
-            cells.append(_interval(*welch_interval(
-                ours, (other.mean(), other.std(ddof=1), len(other)))))
+            cell = _interval(*welch_interval(ours, (other.mean(), other.std(ddof=1), len(other))))
+            paired = paired_interval(by_seed, other_by_seed)
+            if paired:
+                cell += f"; paired ({paired[3]} seeds) {_interval(*paired[:3])}"
+            cells.append(cell)
         lines.append("| " + " | ".join(cells) + " |")
     if len(tasks) > 1:
         cells = [f"mean over the {len(tasks)} tasks"]

@@ -143,8 +143,10 @@ def test_differences_are_welchs_test_between_two_cells():
     assert lines[0] == "| task | gac (base) - sac (base) |"
     gac, sac = np.array(returns["gac"]), np.array(returns["sac"])
     low, high = stats.ttest_ind(gac, sac, equal_var=False).confidence_interval(0.95)
+    paired_low, paired_high = stats.ttest_rel(gac, sac).confidence_interval(0.95)
     diff = gac.mean() - sac.mean()
-    assert lines[2] == f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}] |"
+    assert lines[2] == (f"| cheetah-run | {diff:+.1f} [{low:+.1f}, {high:+.1f}]; paired (3 seeds) "
+                        f"{diff:+.1f} [{paired_low:+.1f}, {paired_high:+.1f}] |")
     assert low > 0  # these seeds resolve the difference
     assert lines[3] == "| walker-run | - |"  # one sac seed is not enough
     assert lines[4] == "| mean over the 2 tasks | - |"
