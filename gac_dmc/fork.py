@@ -29,7 +29,6 @@ from gac_dmc.workdir import RunPaths, run_folder_above, write_json_atomic
 _PROG = "gac_dmc.fork"
 
 
-
 def fork_run(source: str, step: int, workdir: str) -> RunPaths:
     """Writes the fork of `source` at full checkpoint `step` into `workdir`, whole or not at all:
     it is assembled in `<workdir>.fork-tmp` (a leftover of a killed fork is replaced) and renamed
