@@ -63,7 +63,8 @@ class _DropAbandonedReads(logging.Filter):
     """A failed orbax read abandons its sibling reads, which fail alike or never finish; asyncio
     logs each when it is collected, at a moment that varies. gac_dmc uses asyncio only via orbax."""
 
-    _MESSAGES = ("Task exception was never retrieved", "Task was destroyed but it is pending")
+    _MESSAGES = ("Task exception was never retrieved", "Future exception was never retrieved",
+                 "Task was destroyed but it is pending")
 
     def filter(self, record: logging.LogRecord) -> bool:
         return not record.getMessage().startswith(self._MESSAGES)
