@@ -15,7 +15,7 @@ from typing import Iterable
 from gac_dmc.config import complete_saved, read_saved
 from gac_dmc.envs import published_task
 from gac_dmc.metrics import read_rows, score_row_problem, train_row_problem
-from gac_dmc.workdir import RunPaths
+from gac_dmc.workdir import FORK_TMP_SUFFIX, RunPaths
 
 Curve = dict[str, dict[int, float]]  # "eval" (and for run folders "explore") -> {step: return}
 Groups = dict[str, dict[str, list[Curve]]]  # task -> label -> one curve per run
@@ -31,6 +31,7 @@ def find_runs(paths: Iterable[str]) -> list[str]:
             if "config.json" in files:
                 runs.add(os.path.abspath(root))
                 dirs.clear()  # a run holds no runs
+            dirs[:] = [d for d in dirs if not d.endswith(FORK_TMP_SUFFIX)]
     return sorted(runs)
 
 

@@ -24,7 +24,7 @@ from gac_dmc.checkpointing import CheckpointError, finalized_steps, requested_st
 from gac_dmc.cli import run_app, run_reader_main
 from gac_dmc.metrics import (best_score, first_reward_step, read_rows, score_row_problem,
                              train_row_problem, write_rows)
-from gac_dmc.workdir import RunPaths, run_folder_above, write_json_atomic
+from gac_dmc.workdir import FORK_TMP_SUFFIX, RunPaths, run_folder_above, write_json_atomic
 
 _PROG = "gac_dmc.fork"
 
@@ -48,7 +48,7 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
     scores = [r for r in read_rows(src.eval_scores, score_row_problem) if r["step"] <= step]
     videos = [r["video"] for r in scores if _is_video(r.get("video"))]
 
-    new = RunPaths(f"{dst.root}.fork-tmp")
+    new = RunPaths(dst.root + FORK_TMP_SUFFIX)
     shutil.rmtree(new.root, ignore_errors=True)
     try:
         checkpoint = os.path.join(new.checkpoints, str(step))

@@ -89,6 +89,11 @@ class RunPaths:
         return self._join("eval", "evaluator.lock")
 
 
+# gac_dmc.fork assembles a run folder at `<folder>` + this before renaming it into place; readers
+# that look for runs skip such a folder, which a killed fork may leave behind.
+FORK_TMP_SUFFIX = ".fork-tmp"
+
+
 class LinkInRunFolder(RuntimeError):
     """A file of a run folder is a symbolic link; writing it would change what it points to."""
 

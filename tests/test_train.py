@@ -15,6 +15,7 @@ from conftest import (HANG_GUARD_S, REPO, assert_same, run_evaluate, run_module,
                       tiny_config, train_command, train_here, trainer_here)
 from gac_dmc.checkpointing import CheckpointStore, IncompatibleCheckpoint
 from gac_dmc.config import ConfigError
+from gac_dmc.curves import find_runs
 from gac_dmc.fork import fork_run
 from gac_dmc.metrics import TIMING_KEYS, read_rows
 from gac_dmc.workdir import RunPaths, acquire_lock, prepare_workdir
@@ -163,8 +164,12 @@ def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tin
         with open(os.path.join(paths.eval_dir, video), "wb") as f:
             f.write(b"mp4")
     fork = str(tmp_path / "fork")
+    os.makedirs(fork + ".fork-tmp")  # as a killed fork leaves it: no tool takes it for a run
+    shutil.copy(paths.config, fork + ".fork-tmp")
+    assert find_runs([str(tmp_path)]) == [source]
     proc = run_module("gac_dmc.fork", f"--run={source}", "--step=800", f"--workdir={fork}")
     assert proc.returncode == 0, proc.stderr
+    assert find_runs([str(tmp_path)]) == [fork, source]  # the leftover replaced, then renamed
     assert proc.stdout.startswith(f"forked {source} at env step 800 into {fork}\n")
     forked = RunPaths(fork)
     assert CheckpointStore(forked.checkpoints, read_only=True).steps() == [800]
