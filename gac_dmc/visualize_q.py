@@ -1,9 +1,9 @@
 """Q and pi_E over a 2-D slice of the action space: `python -m gac_dmc.visualize_q --workdir=<run>
 --step=<step>`.
 
-At a state reached by the deterministic policy on the first evaluation episode, draws Q1, Q2, their
-max and min and pi_E's weights softmax(beta_t * q) over action dims (--dims), the other dims held at
-the policy's action, with pi_E's sampled candidates marked. Writes `<workdir>/plots/q_<step>.png`.
+At a state reached by the deterministic policy on the first evaluation episode, draws each critic's
+Q, their max and min and pi_E's weights softmax(beta_t * q) over action dims (--dims), the other
+dims held at the policy's action, with pi_E's sampled candidates marked. Writes `<workdir>/plots/q_<step>.png`.
 """
 
 from __future__ import annotations
@@ -43,14 +43,17 @@ def q_slice(agent, obs, dims: tuple[int, int], resolution: int):
 
 
 def draw(path: str, title: str, grid, q, base, weights, candidates, dims) -> None:
-    """Five panels (Q1, Q2, max, min, pi_E's weights) into one PNG, written atomically."""
+    """A panel per critic, their max and min (with two or more) and pi_E's weights, into one PNG
+    written atomically."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = {"Q1": q[0], "Q2": q[1], "max Q": q.max(0), "min Q": q.min(0),
-              "pi_E weights": weights}
+    panels = {f"Q{k + 1}": values for k, values in enumerate(q)}
+    if len(q) > 1:
+        panels.update({"max Q": q.max(0), "min Q": q.min(0)})
+    panels["pi_E weights"] = weights
     fig, axes = plt.subplots(1, len(panels), figsize=(4 * len(panels), 3.6), squeeze=False)
     extent = (grid[0], grid[-1], grid[0], grid[-1])
     for ax, (name, values) in zip(axes[0], panels.items()):

@@ -7,8 +7,8 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export MUJOCO_GL=${MUJOCO_GL:-osmesa}
 workdir=runs/demo/walker-walk-gac
-mkdir -p "$workdir"
-.venv/bin/python -m gac_dmc.evaluate --workdir="$workdir" --num_episodes=5 --poll_seconds=5 &
+.venv/bin/python -m gac_dmc.evaluate --workdir="$workdir" --wait_for_run --num_episodes=5 \
+  --poll_seconds=5 &
 evaluator=$!
 trap 'kill $evaluator 2>/dev/null || true' EXIT
 .venv/bin/python -m gac_dmc.train --config=configs/walker.py --workdir="$workdir" \

@@ -13,6 +13,8 @@ if command -v apt-get >/dev/null; then
     libosmesa6 libegl1 libegl-mesa0 libgl1-mesa-dri python3-venv >/dev/null
 fi
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
-.venv/bin/python -m pip install -q -c constraints.txt torch==2.13.0
+# TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu takes the CPU build where PyPI's is CUDA's.
+.venv/bin/python -m pip install -q -c constraints.txt ${TORCH_INDEX_URL:+--index-url "$TORCH_INDEX_URL"} \
+  torch==2.13.0
 .venv/bin/python -m pip install -q -c constraints.txt -e '.[test]'
 echo "gac_dmc is set up in .venv ($(.venv/bin/python -c 'import torch; print("torch", torch.__version__)'))"

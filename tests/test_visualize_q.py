@@ -3,9 +3,11 @@
 import os
 import shutil
 
+import numpy as np
 import pytest
 
 from conftest import run_module
+from gac_dmc.visualize_q import draw
 
 # Every test here runs gac_dmc.visualize_q on the tiny run as a subprocess.
 pytestmark = pytest.mark.slow
@@ -29,3 +31,12 @@ def test_visualize_q_rejects_bad_dims_with_one_line(tiny_run):
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "gac_dmc.visualize_q: error: --dims must be two different action dims in [0, 6)"]
+
+
+def test_draw_takes_a_single_critic(tmp_path):
+    grid = np.linspace(-1.0, 1.0, 5)
+    q = np.zeros((1, 5, 5))  # num_critics=1, SimBa's recipe: no second critic, no max or min
+    path = str(tmp_path / "plots" / "q.png")
+    draw(path, "one critic", grid, q, np.zeros(2), np.full((5, 5), 1 / 25), None, (0, 1))
+    with open(path, "rb") as f:
+        assert f.read(8) == b"\x89PNG\r\n\x1a\n"
