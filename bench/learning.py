@@ -30,7 +30,7 @@ from gac_dmc.curves import require_rows
 from gac_dmc.envs import published_task
 from gac_dmc.fork import fork_run
 from gac_dmc.metrics import RowsError
-from learning_table import (anchor_comparison, differences, first_reward_table, read_anchors,
+from learning_table import (anchor_comparison, anchors_at, differences, first_reward_table,
                             table)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -239,7 +239,7 @@ def main(argv: list[str]) -> None:
         given = _ANCHORS.value and flags.FLAGS["anchors"].present
         if given and not os.path.isfile(_ANCHORS.value):
             raise results.ResultsError(f"--anchors={_ANCHORS.value}: no such file")
-        anchors = read_anchors(_ANCHORS.value, steps)  # a bad file stops it before any training
+        anchors = anchors_at(_ANCHORS.value, steps)  # a bad file stops it before any training
         joined = len(results.variant_names(variant())) > 1
         if joined and (_DRY_RUN.value or not _TABLE_ONLY.value):
             sys.exit(f"bench/learning.py: error: --variant={variant()!r} joins variants with "

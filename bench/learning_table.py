@@ -23,7 +23,7 @@ def final_returns(rows: Rows, task: str, cell: Cell, env_steps: int) -> dict[int
 Anchor = tuple[float, float, int]  # published mean, standard deviation, number of seeds
 
 
-def read_anchors(path: str, env_steps: int) -> dict[str, dict[str, Anchor]]:
+def anchors_at(path: str, env_steps: int) -> dict[str, dict[str, Anchor]]:
     """task -> {source agent: (mean, std, seeds)} at exactly `env_steps`; none without the file."""
     from gac_dmc.curves import read_anchors as read_all
 

@@ -35,7 +35,7 @@ def test_table_puts_each_seed_beside_the_anchors(tmp_path):
         "SAC (x),sac,walker-walk,100000,782.8,119.9,10,2,env steps\n"
         "SAC (x),sac,walker-walk,50000,500.0,10.0,10,2,env steps\n"
         '"BRO, 2 updates/step",bro,walker-walk,100000,952.8,32.1,10,1,"no repeat, env steps"\n')
-    anchors = learning.read_anchors(str(csv_path), 100000)
+    anchors = learning.anchors_at(str(csv_path), 100000)
     text = learning.table(rows, ["walker-walk"], ["gac", "sac"], "base", 100000, anchors)
     header, _, row = text.splitlines()
     assert header.startswith("| task | gac (ours) | sac (ours) |") and "sac (published)" in header
@@ -100,7 +100,7 @@ def test_either_spelling_of_a_task_is_one_task_in_rows_groups_and_anchors(tmp_pa
     path.write_text("source,agent,task,env_steps,mean_return,std_return,n_seeds\n"
                     "x,sac,finger-turn-hard,100000,266.0,131.8,10\n"
                     "x,bro,finger-turn_hard,100000,500.0,10.0,10\n")
-    anchors = learning.read_anchors(str(path), 100000)
+    anchors = learning.anchors_at(str(path), 100000)
     assert anchors == {"finger-turn-hard": {"sac": (266.0, 131.8, 10), "bro": (500.0, 10.0, 10)}}
     for seed, task in enumerate(("finger-turn_hard", "finger-turn-hard")):
         _fake_run(tmp_path / "runs" / f"seed{seed}", task, "gac", seed, [(0, 1.0 + seed)])
