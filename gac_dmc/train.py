@@ -162,16 +162,20 @@ class Trainer:
         from gac_dmc import rng
         from gac_dmc.checkpointing import CheckpointError, IncompatibleCheckpoint
 
-        for step in reversed(self.full_store.steps()):
+        steps = self.full_store.steps()
+        for step in reversed(steps):
             try:
                 tree, _ = self.full_store.restore(step)
             except IncompatibleCheckpoint:
                 raise
             except CheckpointError as e:
                 moved = self.full_store.quarantine(step)
-                print(f"warning: {e}; moved it to {moved} and falling back to the previous full "
-                      "checkpoint", file=sys.stderr, flush=True)
+                then = (" and falling back to the previous full checkpoint" if step != steps[0]
+                        else "; no full checkpoint is left to resume from: training from env step "
+                        "0 again")
+                print(f"warning: {e}; moved it to {moved}{then}", file=sys.stderr, flush=True)
                 continue
+            self._check_change_at(step)
             try:
                 self.agent.load_state(tree["agent"])
                 self.replay.load_state(tree["replay"])
@@ -196,8 +200,27 @@ class Trainer:
                 f"{self.paths.checkpoints} holds no readable full checkpoint, and this folder is a "
                 "fork (forked_from.json): training from step 0 would mix two histories; fork the "
                 "run again into a new folder")
+        self._check_change_at(0)
         self._forget_first_reward_after(0)
         return 0
+
+    def _check_change_at(self, step: int) -> None:
+        """Refuses a config change that would retrain steps the old config already trained and
+        saved policies of: those would stay, scored, beside a history that no longer made them."""
+        from gac_dmc.checkpointing import IncompatibleCheckpoint
+
+        if not self.config_change:
+            return
+        later = [t for t in self.policy_store.steps() if t > step]
+        if later or self.config.num_env_steps < step:
+            saved = (f"policy checkpoint {later[0]}" if len(later) == 1 else
+                     f"policy checkpoints {later[0]}-{later[-1]}")
+            what = (f"{saved} of the config before the change would stay beside the new "
+                    "training" if later else f"num_env_steps {self.config.num_env_steps} is below it")
+            raise IncompatibleCheckpoint(
+                f"the run resumes from env step {step}, and {what}; fork it there (python -m "
+                f"gac_dmc.fork --run={self.paths.root} --step={step} --workdir=<new folder>) and "
+                "train the fork with the change")
 
     def _forget_first_reward_after(self, step: int) -> None:
         """A first reward recorded after the checkpoint belongs to a history the resume discards
@@ -443,6 +466,10 @@ def main(argv: list[str]) -> None:
     except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     if os.path.exists(paths.done):
+        if changed:
+            sys.exit(f"gac_dmc.train: error: {paths.root} already finished, so its config does "
+                     f"not change ({describe_changes(changed)}); fork it at its last full "
+                     "checkpoint (python -m gac_dmc.fork) and train the fork with the change")
         print(f"{paths.root} already finished ({paths.done}); nothing to do")
         return
     warning = slow_bf16_warning(config.agent.bf16, device)

@@ -559,6 +559,33 @@ def test_an_edited_json_value_in_a_checkpoint_is_corrupt_and_falls_back(tiny_run
     assert rows == expected_rows
 
 
+@pytest.mark.slow
+def test_with_every_full_checkpoint_corrupt_the_run_says_it_trains_from_zero(tiny_run, tmp_path,
+                                                                               capfd):
+    """The last warning says that no checkpoint is left to fall back to, and the run, deterministic,
+    retraces its history to the same end."""
+    workdir = str(tmp_path / "run")
+    shutil.copytree(tiny_run, workdir)
+    paths = RunPaths(workdir)
+    os.remove(paths.done)
+    steps = CheckpointStore(paths.checkpoints, read_only=True).steps()
+    for step in steps:
+        _edit_meta(os.path.join(paths.checkpoints, str(step)),
+                   lambda meta: meta["tree"]["loop"].update(episode=7))
+    capfd.readouterr()
+    assert train_here(workdir, tiny_config()) == 0
+    out, err = capfd.readouterr()
+    oldest = os.path.join(paths.checkpoints, str(steps[0]))
+    assert err.strip().splitlines()[-1] == (
+        f"warning: {oldest} is corrupt: meta fails its checksum; moved it to {oldest}.corrupt; no "
+        "full checkpoint is left to resume from: training from env step 0 again")
+    assert len(err.strip().splitlines()) == len(steps) and "resumed" not in out
+    expected_tree, expected_rows = final_state(tiny_run)
+    tree, rows = final_state(workdir)
+    assert_same(expected_tree, tree)
+    assert rows == expected_rows
+
+
 def test_a_format_1_checkpoint_still_restores(tmp_path):
     """Format 1 (arrays checksummed, meta not) is what earlier gac_dmc wrote."""
     store = CheckpointStore(str(tmp_path / "ck"))
