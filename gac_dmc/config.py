@@ -224,12 +224,35 @@ def _read_by_the_agent(config: ml_collections.ConfigDict,
                 f"that read it: {', '.join(readers(field))}; drop the setting or pick one of them")
 
 
+def _check_fields(config: ml_collections.ConfigDict, defaults: ml_collections.ConfigDict,
+                  prefix: str = "config.") -> None:
+    """A config file's misspelt field would otherwise be stored and never read, and a missing one
+    fail deep in the run: both are named, as base_config spells them."""
+    import difflib
+
+    for key in config:
+        if key not in defaults:
+            close = difflib.get_close_matches(key, list(defaults), n=1)
+            hint = f" (did you mean {prefix}{close[0]}?)" if close else ""
+            raise ConfigError(f"unknown config field {prefix}{key}{hint}; the fields are "
+                              "base_config's in gac_dmc/config.py")
+        if isinstance(defaults[key], ml_collections.ConfigDict):
+            if not isinstance(config[key], ml_collections.ConfigDict):
+                raise ConfigError(f"{prefix}{key} must be a section of fields, as in base_config")
+            _check_fields(config[key], defaults[key], f"{prefix}{key}.")
+    missing = [key for key in defaults if key not in config]
+    if missing:
+        raise ConfigError(f"the config lacks {', '.join(prefix + k for k in missing)}: build config "
+                          "files on gac_dmc.config.base_config")
+
+
 def validate(config: ml_collections.ConfigDict) -> None:
     """Reject values that cannot work before any file is written or any environment is built."""
+    defaults = base_config(config.task if "task" in config else "walker-walk")
+    _check_fields(config, defaults)
     if config.agent.name not in AGENTS:
         raise ConfigError(
             f"unknown agent {config.agent.name!r}; valid agents: {', '.join(sorted(AGENTS))}")
-    defaults = base_config(config.task)
     _check_tuple_types(config, defaults)
     _check_finite(config)
     _positive(config, ("num_env_steps", "action_repeat", "batch_size", "replay_capacity",
@@ -243,8 +266,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
         raise ConfigError(f"config.batch_size={config.batch_size} must be at most "
                           f"replay_capacity={config.replay_capacity}: a batch is drawn from the "
                           "replay buffer")
-    if config.seed < 0:
-        raise ConfigError(f"config.seed must be >= 0, got {config.seed}")
+    if not 0 <= config.seed < 2**32:  # numpy's seeds; torch's generator takes seed + 1 too
+        raise ConfigError(f"config.seed must be in [0, 2**32 - 1], got {config.seed}")
     if not 0 <= config.warmup_steps < config.num_env_steps:
         raise ConfigError(
             f"config.warmup_steps must be in [0, num_env_steps={config.num_env_steps}), "

@@ -90,6 +90,11 @@ def test_the_block_length_is_checked_against_the_repeat_only_where_blocks_are_us
     ("agent.beta", float("nan"), "config.agent.beta must be a finite number, got nan"),
     ("agent.actor_lr", float("inf"), "config.agent.actor_lr must be a finite number, got inf"),
     ("agent.reward_shifts", (0.5, float("nan")), "config.agent.reward_shifts must be a finite"),
+    ("seed", 2**32, "config.seed must be in [0, 2**32 - 1], got 4294967296"),
+    ("eval_intervall", 5000, "unknown config field config.eval_intervall (did you mean "
+     "config.eval_interval?); the fields are base_config's in gac_dmc/config.py"),
+    ("agent.num_sample", 8, "unknown config field config.agent.num_sample (did you mean "
+     "config.agent.num_samples?)"),
 ])
 def test_invalid_values_are_rejected(field, value, message):
     config = base_config()
@@ -158,6 +163,15 @@ def test_a_config_file_that_is_not_python_or_has_no_get_config_is_one_line(tmp_p
             require_config_file("config", f"{path}:run")
         assert str(e.value).startswith(f"--config={path}:run: {path} {problem}"), str(e.value)
         assert "\n" not in str(e.value)
+
+
+def test_a_config_without_a_section_names_it():
+    config = base_config()
+    del config["agent"]
+    with pytest.raises(ConfigError) as e:
+        validate(config)
+    assert str(e.value) == ("the config lacks config.agent: build config files on "
+                            "gac_dmc.config.base_config")
 
 
 def test_config_files_take_the_task_as_argument():
