@@ -11,6 +11,8 @@ from typing import Callable
 
 from absl import app, flags, logging
 
+from gac_dmc.gl import GLConfigError
+
 
 def refuse_repeated_tuple_overrides(argv: list[str], flag_values: flags.FlagValues) -> None:
     """A tuple field given twice is refused: ml_collections would join the values, turning
@@ -87,6 +89,8 @@ def run_app(main: Callable[[list[str]], None], prog: str,
         except OSError as e:
             problem = f"{e.filename}: {e.strerror}" if e.filename and e.strerror else str(e)
             sys.exit(f"{prog}: error: {problem}")
+        except GLConfigError as e:  # a bad MUJOCO_GL, found when a tool first builds a task
+            sys.exit(f"{prog}: error: {e}")
         except KeyboardInterrupt:
             print(f"{prog}: stopped by SIGINT (Ctrl-C); what it wrote is whole; the same "
                   "command goes on from there", file=sys.stderr)

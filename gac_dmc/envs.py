@@ -9,14 +9,18 @@ from typing import Any
 import numpy as np
 
 import dm_env
-import mujoco
 from dm_env import specs
 
 from gac_dmc.gl import select_mujoco_gl
 from gac_dmc.rng import mt19937_from_tree, mt19937_to_tree
 
-# Everything mj_step reads: time, qpos, qvel, act, the solver's warm start, controls, mocap, userdata.
-_INTEGRATION_STATE = mujoco.mjtState.mjSTATE_INTEGRATION
+def _mujoco():
+    """mujoco, imported on first use: it reads MUJOCO_GL when imported, so tools that only name
+    tasks (results, plots) never need a GL backend, and a bad one is reported where it is chosen."""
+    select_mujoco_gl()
+    import mujoco
+
+    return mujoco
 
 
 class _DropSuiteModelDeprecations(logging.Filter):
@@ -137,10 +141,12 @@ class SuiteSnapshot(Wrapper):
         return self._control_steps
 
     def get_state(self) -> dict[str, Any]:
-        physics = self._env.physics
-        size = mujoco.mj_stateSize(physics.model.ptr, _INTEGRATION_STATE)
-        integration = np.empty(size, dtype=np.float64)
-        mujoco.mj_getState(physics.model.ptr, physics.data.ptr, integration, _INTEGRATION_STATE)
+        mujoco, physics = _mujoco(), self._env.physics
+        # Everything mj_step reads: time, qpos, qvel, act, the solver's warm start, controls,
+        # mocap, userdata.
+        which = mujoco.mjtState.mjSTATE_INTEGRATION
+        integration = np.empty(mujoco.mj_stateSize(physics.model.ptr, which), dtype=np.float64)
+        mujoco.mj_getState(physics.model.ptr, physics.data.ptr, integration, which)
         return {
             "integration": integration,
             "random": mt19937_to_tree(self._env.task.random.get_state()),
@@ -153,14 +159,15 @@ class SuiteSnapshot(Wrapper):
         env = self._env
         env.task.random.set_state(mt19937_from_tree(state["episode_start_random"]))
         self.reset()
-        physics = env.physics
+        mujoco, physics = _mujoco(), env.physics
+        which = mujoco.mjtState.mjSTATE_INTEGRATION
         integration = np.asarray(state["integration"], dtype=np.float64)
-        expected = mujoco.mj_stateSize(physics.model.ptr, _INTEGRATION_STATE)
+        expected = mujoco.mj_stateSize(physics.model.ptr, which)
         if integration.shape != (expected,):
             raise ValueError(
                 f"environment state has {integration.size} values, this task needs {expected}: "
                 "the checkpoint comes from another task or MuJoCo version")
-        mujoco.mj_setState(physics.model.ptr, physics.data.ptr, integration, _INTEGRATION_STATE)
+        mujoco.mj_setState(physics.model.ptr, physics.data.ptr, integration, which)
         physics.forward()
         env.task.random.set_state(mt19937_from_tree(state["random"]))
         env._step_count = int(state["step_count"])

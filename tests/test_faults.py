@@ -344,6 +344,7 @@ def test_an_incompatible_checkpoint_format_stops_the_evaluator_with_one_line(tin
     (("--config.agent.name=ppo",), {}, "unknown agent 'ppo'"),
     (("--config.agent.num_samples=-3",), {}, "config.agent.num_samples must be positive"),
     ((), {"MUJOCO_GL": "vulkan"}, "MUJOCO_GL='vulkan' is not a MuJoCo rendering backend"),
+    (("--config.seed=4294967296",), {}, "config.seed must be in [0, 2**32 - 1], got 4294967296"),
     # TINY gives hidden_dims=32,32 first: a second value would be joined to it, () ignored.
     (("--config.agent.hidden_dims=(16,)",), {}, "--config.agent.hidden_dims is given 2 times"),
     (("--config.agent.hidden_dims=()",), {}, "--config.agent.hidden_dims is given 2 times"),

@@ -2,11 +2,13 @@
 
 import os
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
-from conftest import run_module
+from conftest import HANG_GUARD_S, REPO, run_module
 from gac_dmc.visualize_q import draw
 
 # Every test here runs gac_dmc.visualize_q on the tiny run as a subprocess.
@@ -31,6 +33,20 @@ def test_visualize_q_rejects_bad_dims_with_one_line(tiny_run):
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "gac_dmc.visualize_q: error: --dims must be two different action dims in [0, 6)"]
+
+
+def test_a_bad_gl_backend_is_one_line_and_reading_tools_need_none(tiny_run):
+    """Tools that build a task report a bad MUJOCO_GL in one line; those that only read the run's
+    files (status, plots) run without importing mujoco."""
+    bogus = {"MUJOCO_GL": "bogus"}
+    proc = run_module("gac_dmc.visualize_q", f"--workdir={tiny_run}", "--step=800", env=bogus)
+    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
+        "gac_dmc.visualize_q: error: MUJOCO_GL='bogus' is not a MuJoCo rendering backend; use "
+        "osmesa (CPU), egl (GPU or Mesa) or glfw (a display), or unset it"]
+    status = subprocess.run([sys.executable, "launch/status.py", f"--root={tiny_run}"], cwd=REPO,
+                            capture_output=True, text=True, timeout=HANG_GUARD_S,
+                            env={**os.environ, **bogus})
+    assert status.returncode == 0 and " 1200 " in status.stdout, status.stderr[-2000:]
 
 
 def test_draw_takes_a_single_critic(tmp_path):
