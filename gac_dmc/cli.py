@@ -99,17 +99,21 @@ def run_app(main: Callable[[list[str]], None], prog: str,
     app.run(quietly, flags_parser=flags_parser or one_line_flags_parser(prog))
 
 
+MAX_SEEDS = 1000
+
+
 def parse_seeds(text: str) -> list[int]:
     """'0-2,7' -> [0, 1, 2, 7]."""
     from gac_dmc.config import ConfigError  # here: every program imports cli before its flags
 
-    seeds: list[int] = []
     try:
-        for part in text.split(","):
-            low, _, high = part.partition("-")
-            seeds += range(int(low), int(high or low) + 1)
+        spans = [range(int(low), int(high or low) + 1)
+                 for low, _, high in (part.partition("-") for part in text.split(","))]
     except ValueError:
         raise ConfigError(f"--seeds={text!r} is not a list of seeds like 0-4 or 0,2,7") from None
+    if sum(map(len, spans)) > MAX_SEEDS:  # a slip such as 0-100000000 for 0-10
+        raise ConfigError(f"--seeds={text!r} names more than {MAX_SEEDS} seeds")
+    seeds = [seed for span in spans for seed in span]
     if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
         raise ConfigError(f"--seeds={text!r} must name distinct non-negative seeds")
     return seeds

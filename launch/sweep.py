@@ -27,6 +27,7 @@ from absl import flags, logging
 from gac_dmc.cli import (error_text, one_line_flags_parser, parse_seeds, run_app,
                          refuse_repeated_tuple_overrides, unknown_field_message)
 from gac_dmc.config import ConfigError, read_saved, require_config_file, validate
+from gac_dmc.envs import published_task
 from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
 from gac_dmc.slurm_queue import (QueueError, job_comment, queued_runs, record_jobs,
@@ -157,6 +158,17 @@ def refuse_other_configs(runs: list[Run], configs: list) -> None:
                           "with this config")
 
 
+def _distinct(flag: str, what: str, keys: list[str], values: list[str]) -> None:
+    """Two runs of one grid in one folder would fight over its lock, or split a task's results
+    between its two spellings."""
+    if not values:
+        raise ConfigError(f"{flag} is empty; name at least one {what}")
+    repeated = sorted({v for k, v in zip(keys, values) if keys.count(k) > 1})
+    if repeated:
+        raise ConfigError(f"{flag} names the same {what} more than once ({', '.join(repeated)}); "
+                          "name each once")
+
+
 def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents: list[str],
                seeds: list[int], root: str, threads: int, eval_flags: str,
                allow_config_change: bool = False) -> list[Run]:
@@ -166,6 +178,8 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
         if override.startswith(_RESERVED):
             raise ConfigError(f"{override.split('=')[0]} is set by the sweep: use --tasks, "
                               "--agents and --seeds")
+    _distinct("--tasks", "task", [published_task(t) for t in tasks], tasks)
+    _distinct("--agents", "agent", agents, agents)
     base = load_config(config_file, overrides)
     path, sep, arg = config_file.partition(":")
     config_file = f"{os.path.abspath(path)}{sep}{arg}"  # jobs may start in another directory
@@ -383,6 +397,9 @@ def main(argv: list[str]) -> None:
             raise ConfigError("--tasks and --root are required")
         if not _MEM_GB.value > 0:
             raise ConfigError(f"--mem_gb must be positive, got {_MEM_GB.value}")
+        if not _TIME_MIN.value > 0 or _MAX_REQUEUES.value < 0:
+            raise ConfigError(f"--time_min must be positive and --max_requeues >= 0, got "
+                              f"{_TIME_MIN.value:g} and {_MAX_REQUEUES.value}")
         sbatch_options()
         if _EXECUTOR.value == "slurm":
             check_slurm_time()

@@ -90,7 +90,12 @@ def test_bad_sweep_input_is_one_line(tmp_path):
                                                          "to set"),
             (("--executor=slurm", "--dry_run", "--mem_gb=-4"), "--mem_gb must be positive"),
             (("--config.updates_per_env_step=inf",),
-             "config.updates_per_env_step must be a finite number, got inf")):
+             "config.updates_per_env_step must be a finite number, got inf"),
+            (("--tasks=finger-turn_hard,finger-turn-hard", "--seeds=0-100000000"),
+             "--seeds='0-100000000' names more than 1000 seeds"),
+            (("--tasks=finger-turn_hard,finger-turn-hard",), "--tasks names the same task more "
+             "than once (finger-turn-hard, finger-turn_hard); name each once"),
+            (("--time_min=0",), "--time_min must be positive and --max_requeues >= 0, got 0")):
         proc = subprocess.run(sweep_command(tmp_path / "s", *flags), cwd=REPO,
                               capture_output=True, text=True, timeout=HANG_GUARD_S)
         lines = proc.stderr.strip().splitlines()
