@@ -228,6 +228,24 @@ def run_grid() -> None:
         print(f"sweep exited with {code}; the table shows what has finished", file=sys.stderr)
 
 
+def require_table_rows(rows: list[dict], variants: list[str]) -> None:
+    """A table of a mistyped variant, task or agent would print only dashes: each is named, with
+    what the results hold."""
+    from gac_dmc.agents import AGENTS
+
+    unknown = [a for a in _AGENTS.value if a not in AGENTS]
+    if unknown:
+        raise ConfigError(f"unknown agent {unknown[0]!r}; valid agents: {', '.join(sorted(AGENTS))}")
+    require_rows({_RESULTS.value: rows}, variants, [])
+    names = {name for spec in variants for name in results.variant_names(spec)}
+    held = sorted({r["task"] for r in rows if r["variant"] in names})
+    for task in map(published_task, _TASKS.value):
+        if task not in held:
+            raise results.ResultsError(f"no rows of task {task!r} in {_RESULTS.value} for "
+                                       f"{' and '.join(sorted(names))}; tasks there: "
+                                       f"{', '.join(held)}")
+
+
 def main(argv: list[str]) -> None:
     if len(argv) > 1:
         sys.exit(f"bench/learning.py: error: unexpected arguments {argv[1:]}")
@@ -245,6 +263,10 @@ def main(argv: list[str]) -> None:
             sys.exit(f"bench/learning.py: error: --variant={variant()!r} joins variants with "
                      "' + ', which only --table_only reads (no grid, no --dry_run); name one "
                      "variant to run")
+        if _DRY_RUN.value and _TABLE_ONLY.value:
+            raise ConfigError("--dry_run runs nothing and --table_only only reads: pass one")
+        if _ENV_STEPS.value <= 0:
+            raise ConfigError(f"--env_steps must be positive, got {_ENV_STEPS.value}")
         to_fork = [] if _TABLE_ONLY.value else forks()
         if _DRY_RUN.value:
             for source, workdir in to_fork:
@@ -263,9 +285,10 @@ def main(argv: list[str]) -> None:
         first_rewards = results.select(
             results.read(_FIRST_REWARD.value, results.FIRST_REWARD_COLUMNS, results.RUN_KEY),
             benchmark=_BENCHMARK.value, seed=parse_seeds(_SEEDS.value))
+        if _TABLE_ONLY.value:
+            require_table_rows(every_row, [v for v in (variant(), versus) if v])
         for spec in {variant(), versus} - {None}:
             if len(results.variant_names(spec)) > 1:  # its rows again, under the joined name
-                require_rows({_RESULTS.value: every_row}, [spec], [])
                 sources = results.variant_sources(rows, spec)  # the same runs in both tables
                 rows += results.join_variants(rows, spec, sources)
                 first_rewards += results.join_variants(first_rewards, spec, sources)

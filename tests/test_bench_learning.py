@@ -87,9 +87,9 @@ def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
                          (["--override=--config.agent.bf16=true"], " agent.bf16=true")):
         table = subprocess.run([sys.executable, script, *common, *extra, "--table_only"],
                                capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
-        variant = f"gac_plus{named} agent.critic_width=64"
-        assert f"| task | gac (ours, {variant}) | sac (ours, {variant}) |" in table.stdout, \
-            table.stderr
+        variant = f"gac_plus{named} agent.critic_width=64"  # no rows of it yet: named, refused
+        assert table.returncode == 1 and table.stderr.startswith(
+            f"bench/learning.py: error: no rows of variant '{variant}' in "), table.stderr
 
 
 def test_either_spelling_of_a_task_is_one_task_in_rows_groups_and_anchors(tmp_path):
@@ -236,6 +236,12 @@ def test_table_only_records_local_runs_once_and_prints_from_the_csv(tmp_path):
         assert proc.returncode == 0, proc.stderr
         assert "**650.0** ± 50.0 (2: 600, 700)" in proc.stdout
         assert len(open(csv_path).read().splitlines()) == 1 + 4
+    for typo, message in (("--tasks=walker-rn", "no rows of task 'walker-rn' in "),
+                          ("--agents=ppo", "unknown agent 'ppo'; valid agents: ")):
+        proc = subprocess.run([*command, typo], capture_output=True, text=True, cwd=REPO,
+                              timeout=HANG_GUARD_S)
+        assert proc.returncode == 1 and proc.stderr.startswith(
+            f"bench/learning.py: error: {message}"), proc.stderr
     (tmp_path / "bad.csv").write_text("task,agent\nwalker-run,gac\n")
     proc = subprocess.run([*command[:-2], f"--results={tmp_path / 'bad.csv'}"],
                           capture_output=True, text=True, cwd=REPO, timeout=HANG_GUARD_S)
