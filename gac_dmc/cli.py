@@ -45,7 +45,14 @@ def error_text(e: BaseException) -> str:
         e = e.args[0]
     text = e.args[0] if isinstance(e, KeyError) and e.args and isinstance(e.args[0], str) \
         else str(e)
-    return "; ".join(line.strip() for line in text.splitlines() if line.strip())
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    if any(line.startswith("Traceback (most recent call last)") for line in lines):
+        # A config file that raised: ml_collections puts the whole traceback in the message.
+        head = lines[0].split(": Error whilst parsing config file")[0]
+        frames = [line for line in lines if line.startswith('File "') and "site-packages" not in line]
+        where = f" ({frames[-1].split(', in ')[0]})" if frames else ""
+        return f"{head}: the config file raised {lines[-1]}{where}"
+    return "; ".join(lines)
 
 
 def unknown_field_message(e: BaseException) -> str:

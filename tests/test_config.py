@@ -165,6 +165,26 @@ def test_a_config_file_that_is_not_python_or_has_no_get_config_is_one_line(tmp_p
         assert "\n" not in str(e.value)
 
 
+@pytest.mark.filterwarnings("ignore:the load_module:DeprecationWarning")  # ml_collections' loader
+def test_a_config_file_that_raises_is_one_line_naming_its_line(tmp_path):
+    from absl import flags as absl_flags
+    from ml_collections import config_flags
+
+    from gac_dmc.cli import error_text
+
+    path = tmp_path / "typed.py"
+    path.write_text("from gac_dmc.config import base_config\n\ndef get_config():\n"
+                    "    c = base_config()\n    c.batch_size = 16.0\n    return c\n")
+    values = absl_flags.FlagValues()
+    config_flags.DEFINE_config_file("config", None, "a config file", flag_values=values)
+    with pytest.raises(absl_flags.Error) as e:
+        values(["prog", f"--config={path}"])
+    assert error_text(e.value) == (
+        f"flag --config={path}: the config file raised TypeError: Could not override field "
+        "'batch_size' (reference). 16.0 is of original type <class 'float'> and cannot be casted "
+        f"to type <class 'int'> (File \"{path}\", line 5)")
+
+
 def test_a_config_without_a_section_names_it():
     config = base_config()
     del config["agent"]
