@@ -121,8 +121,10 @@ def _report() -> list[str]:
     workdir = _WORKDIR.value
     if not workdir or _STEP.value is None:
         raise ValueError("pass --workdir=<run folder> and --step=<policy checkpoint step>")
-    if len(_DIMS.value) != 2 or _RESOLUTION.value < 2 or _ROLLOUT.value < 0:
-        raise ValueError("--dims takes two action dims, --resolution >= 2, --rollout_steps >= 0")
+    whole = all(d.strip().lstrip("-").isdigit() for d in _DIMS.value)
+    if len(_DIMS.value) != 2 or not whole or _RESOLUTION.value < 2 or _ROLLOUT.value < 0:
+        raise ValueError("--dims takes two action dims (0,1), --resolution >= 2, "
+                         "--rollout_steps >= 0")
     dims = (int(_DIMS.value[0]), int(_DIMS.value[1]))
     return [visualize(workdir, _STEP.value, _ROLLOUT.value, dims, _RESOLUTION.value, _SEED.value)]
 

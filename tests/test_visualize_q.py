@@ -33,6 +33,10 @@ def test_visualize_q_rejects_bad_dims_with_one_line(tiny_run):
     assert proc.returncode != 0
     assert proc.stderr.strip().splitlines() == [
         "gac_dmc.visualize_q: error: --dims must be two different action dims in [0, 6)"]
+    proc = run_module("gac_dmc.visualize_q", f"--workdir={tiny_run}", "--step=800", "--dims=a,b")
+    assert proc.returncode != 0 and proc.stderr.strip().splitlines() == [
+        "gac_dmc.visualize_q: error: --dims takes two action dims (0,1), --resolution >= 2, "
+        "--rollout_steps >= 0"]
 
 
 def test_a_bad_gl_backend_is_one_line_and_reading_tools_need_none(tiny_run):
