@@ -333,13 +333,25 @@ def run_local(executor, runs: list[Run], max_parallel: int) -> int:
     sweep with 128 + the signal once they have ended."""
     queue, running, failed = list(runs), {}, 0
     stop: list[int] = []  # the signals received; acted on here, outside the handler
+
+    def record(received: int, frame: object) -> None:
+        stop.append(received)
+
     for signum in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(signum, lambda received, frame: stop.append(received))
+        signal.signal(signum, record)
     stopping = False
     while queue or running:
         while queue and len(running) < max_parallel and not stop:
             run = queue.pop(0)
-            job = executor.submit(make_job(run))
+            # A terminal's Ctrl-C reaches every process of the sweep: submitit's controller and
+            # the job would print KeyboardInterrupt tracebacks, so they start with SIGINT ignored
+            # (an ignored signal stays ignored across exec); the trainer and the evaluator
+            # install their own handlers, and the sweep stops the jobs itself.
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            try:
+                job = executor.submit(make_job(run))
+            finally:
+                signal.signal(signal.SIGINT, record)
             running[job] = run
             print(f"started {run.workdir} (job {job.job_id})", flush=True)
         if stop and not stopping:

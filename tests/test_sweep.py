@@ -140,6 +140,23 @@ def test_local_sweep_survives_a_stop_and_a_kill_then_finishes_and_a_rerun_does_n
     assert err.strip().splitlines()[-1] == ("sweep: stopped by SIGTERM; rerun the same command "
                                             "to resume")
     assert not _job_processes(root) and not any(os.path.exists(r.done) for r in runs)
+    # Ctrl-C at a terminal: SIGINT to the sweep and every process it started, once the trainer
+    # has resumed; each stops in its own line, none with a traceback, and the trainer saves.
+    proc = subprocess.Popen(sweep_command(root, one), cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    logs = root / ".submitit"
+    deadline = time.monotonic() + HANG_GUARD_S
+    while not any("resumed from full checkpoint" in p.read_text(errors="replace")
+                  for p in logs.glob("*_log.out")):
+        assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=HANG_GUARD_S)
+    assert proc.returncode == 128 + signal.SIGINT and err.strip().splitlines()[-1] == (
+        "sweep: stopped by SIGINT; rerun the same command to resume"), err
+    job_logs = "".join(p.read_text(errors="replace") for p in logs.glob("*_log.*"))
+    assert "Traceback" not in err + job_logs, err + job_logs
+    assert not _job_processes(root) and not any(os.path.exists(r.done) for r in runs)
     # Then SIGKILL to the sweep, its job, trainer and evaluator at once.
     proc = _sweep_until(root, runs, 800, one)
     os.killpg(proc.pid, signal.SIGKILL)
