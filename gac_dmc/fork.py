@@ -50,14 +50,19 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
 
     new = RunPaths(dst.root + FORK_TMP_SUFFIX)
     shutil.rmtree(new.root, ignore_errors=True)
+    made = os.path.dirname(dst.root)  # the highest folder above the fork that it creates
+    while not os.path.exists(os.path.dirname(made)):
+        made = os.path.dirname(made)
+    made = None if os.path.exists(made) else made
     try:
         checkpoint = os.path.join(new.checkpoints, str(step))
         shutil.copytree(os.path.join(src.checkpoints, str(step)), checkpoint)
         try:  # the source's trainer may have deleted it, file by file, while it was copied
             _, metadata = restore_path(checkpoint)
         except CheckpointError as e:
-            raise ValueError(f"full checkpoint {step} of {source} did not copy whole ({e}); it "
-                             "may have been deleted meanwhile: fork a newer step") from None
+            raise ValueError(f"full checkpoint {step} of {source} does not read back ({e}): it "
+                             "is damaged in the source or was deleted while it was copied; fork "
+                             "another step") from None
         os.makedirs(new.policy)
         for kept in finalized_steps(src.policy):
             if kept <= step:
@@ -90,7 +95,7 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
             os.rmdir(dst.root)  # empty, checked above
         os.rename(new.root, dst.root)
     except BaseException:
-        shutil.rmtree(new.root, ignore_errors=True)
+        shutil.rmtree(made or new.root, ignore_errors=True)
         raise
     return dst
 

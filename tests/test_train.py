@@ -224,9 +224,10 @@ def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tin
     damaged = str(tmp_path / "damaged")
     shutil.copytree(source, damaged)
     shutil.rmtree(os.path.join(damaged, "checkpoints", "1200", "arrays"))
-    with pytest.raises(ValueError, match="full checkpoint 1200 of .* did not copy whole"):
-        fork_run(damaged, 1200, str(tmp_path / "none"))
-    assert not glob.glob(str(tmp_path / "none*"))
+    with pytest.raises(ValueError, match="full checkpoint 1200 of .* does not read back .*: it "
+                                         "is damaged in the source"):
+        fork_run(damaged, 1200, str(tmp_path / "none" / "a" / "fork"))
+    assert not glob.glob(str(tmp_path / "none*"))  # nor the folders it made above the fork
     # A fork whose checkpoint is unreadable is not trained from step 0 under its copied history.
     broken = fork_run(source, 800, str(tmp_path / "broken"))
     shutil.rmtree(os.path.join(broken.checkpoints, "800", "arrays"))
