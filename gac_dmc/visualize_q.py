@@ -18,15 +18,6 @@ from gac_dmc.workdir import RunPaths, open_new
 
 _PROG = "gac_dmc.visualize_q"
 
-_WORKDIR = flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
-_STEP = flags.DEFINE_integer("step", None, "Policy checkpoint (env step) to inspect.")
-_ROLLOUT = flags.DEFINE_integer(
-    "rollout_steps", 100, "Agent steps of the evaluation rollout before the inspected state.")
-_DIMS = flags.DEFINE_list("dims", ["0", "1"], "The two action dimensions of the slice.")
-_RESOLUTION = flags.DEFINE_integer("resolution", 101, "Grid points per action dimension.")
-_SEED = flags.DEFINE_integer("seed", 0, "Seeds the drawing of pi_E's candidates.")
-
-
 def q_slice(agent, obs, dims: tuple[int, int], resolution: int):
     """The grid [R], the critics' values [num_critics, R, R] (rows: dims[1]) and the base action."""
     import torch
@@ -118,16 +109,23 @@ def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int]
 
 
 def _report() -> list[str]:
-    workdir = _WORKDIR.value
-    if not workdir or _STEP.value is None:
+    f = flags.FLAGS
+    if not f.workdir or f.step is None:
         raise ValueError("pass --workdir=<run folder> and --step=<policy checkpoint step>")
-    whole = all(d.strip().lstrip("-").isdigit() for d in _DIMS.value)
-    if len(_DIMS.value) != 2 or not whole or _RESOLUTION.value < 2 or _ROLLOUT.value < 0:
+    whole = all(d.strip().lstrip("-").isdigit() for d in f.dims)
+    if len(f.dims) != 2 or not whole or f.resolution < 2 or f.rollout_steps < 0:
         raise ValueError("--dims takes two action dims (0,1), --resolution >= 2, "
                          "--rollout_steps >= 0")
-    dims = (int(_DIMS.value[0]), int(_DIMS.value[1]))
-    return [visualize(workdir, _STEP.value, _ROLLOUT.value, dims, _RESOLUTION.value, _SEED.value)]
+    dims = (int(f.dims[0]), int(f.dims[1]))
+    return [visualize(f.workdir, f.step, f.rollout_steps, dims, f.resolution, f.seed)]
 
 
-if __name__ == "__main__":
+if __name__ == "__main__":  # the flags only here: the tests import draw
+    flags.DEFINE_string("workdir", None, "Run folder written by gac_dmc.train.")
+    flags.DEFINE_integer("step", None, "Policy checkpoint (env step) to inspect.")
+    flags.DEFINE_integer(
+        "rollout_steps", 100, "Agent steps of the evaluation rollout before the inspected state.")
+    flags.DEFINE_list("dims", ["0", "1"], "The two action dimensions of the slice.")
+    flags.DEFINE_integer("resolution", 101, "Grid points per action dimension.")
+    flags.DEFINE_integer("seed", 0, "Seeds the drawing of pi_E's candidates.")
     run_app(run_reader_main(_PROG, _report), _PROG)
