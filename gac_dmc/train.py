@@ -217,6 +217,10 @@ class Trainer:
                      f"policy checkpoints {later[0]}-{later[-1]}")
             what = (f"{saved} of the config before the change would stay beside the new "
                     "training" if later else f"num_env_steps {self.config.num_env_steps} is below it")
+            if step == 0:  # no full checkpoint: nothing to fork
+                raise IncompatibleCheckpoint(
+                    f"the run has no full checkpoint to resume from, and {what}; train the changed "
+                    "config in a new folder")
             raise IncompatibleCheckpoint(
                 f"the run resumes from env step {step}, and {what}; fork it there (python -m "
                 f"gac_dmc.fork --run={self.paths.root} --step={step} --workdir=<new folder>) and "
@@ -466,11 +470,10 @@ def main(argv: list[str]) -> None:
     except (ConfigError, LockHeld, LinkInRunFolder) as e:
         sys.exit(f"gac_dmc.train: error: {e}")
     if os.path.exists(paths.done):
-        if changed:
-            sys.exit(f"gac_dmc.train: error: {paths.root} already finished, so its config does "
-                     f"not change ({describe_changes(changed)}); fork it at its last full "
-                     "checkpoint (python -m gac_dmc.fork) and train the fork with the change")
-        print(f"{paths.root} already finished ({paths.done}); nothing to do")
+        # A sweep resuming some runs under a change reaches its finished ones too: not an error.
+        kept = (f"; the config change ({describe_changes(changed)}) does not apply to a finished "
+                "run: fork it (python -m gac_dmc.fork) to train on under it" if changed else "")
+        print(f"{paths.root} already finished ({paths.done}); nothing to do{kept}")
         return
     warning = slow_bf16_warning(config.agent.bf16, device)
     if warning:

@@ -111,16 +111,17 @@ def test_a_change_that_would_retrain_saved_policies_is_refused_with_the_fork_to_
         tiny_run, tmp_path):
     """After a kill, policies lie past the newest full checkpoint; a changed config would train
     those steps again beside them, so the resume is refused in one line with nothing written; a
-    finished run refuses a change too."""
+    finished run says that the change does not apply to it."""
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
     paths = RunPaths(workdir)
     saved = open(paths.config).read()
-    proc = run_train(workdir, "--config.agent.beta=2.0", "--allow_config_change", check=False)
-    assert proc.returncode == 1 and proc.stderr.strip().splitlines() == [
-        f"gac_dmc.train: error: {workdir} already finished, so its config does not change "
-        "(agent.beta: 1.0 -> 2.0); fork it at its last full checkpoint (python -m gac_dmc.fork) "
-        "and train the fork with the change"]
+    proc = run_train(workdir, "--config.agent.beta=2.0", "--allow_config_change")
+    assert proc.stdout.strip().splitlines()[-1] == (
+        f"{workdir} already finished ({paths.done}); nothing to do; the config change "
+        "(agent.beta: 1.0 -> 2.0) does not apply to a finished run: fork it (python -m "
+        "gac_dmc.fork) to train on under it")
+    assert open(paths.config).read() == saved
     os.remove(paths.done)
     shutil.rmtree(os.path.join(paths.checkpoints, "1200"))
     with trainer_here(workdir, tiny_config({"agent.beta": 2.0}), True) as trainer:
@@ -130,6 +131,11 @@ def test_a_change_that_would_retrain_saved_policies_is_refused_with_the_fork_to_
         "the run resumes from env step 800, and policy checkpoint 1200 of the config before the "
         f"change would stay beside the new training; fork it there (python -m gac_dmc.fork "
         f"--run={workdir} --step=800 --workdir=<new folder>) and train the fork with the change")
+    shutil.rmtree(paths.checkpoints)  # killed before its first full checkpoint, as it were
+    with trainer_here(workdir, tiny_config({"agent.beta": 2.0}), True) as trainer:
+        with pytest.raises(IncompatibleCheckpoint, match="^the run has no full checkpoint to "
+                           "resume from, and policy checkpoints 400-1200 of the config before"):
+            trainer.run()
     assert open(paths.config).read() == saved and not os.path.exists(paths.config_changes)
     assert sorted(os.listdir(paths.policy), key=int) == ["0", "400", "800", "1200"]
 
