@@ -87,6 +87,10 @@ def run_app(main: Callable[[list[str]], None], prog: str,
     what the program writes is atomic, so all leave only whole files behind."""
 
     def quietly(argv: list[str]) -> None:
+        import gac_dmc
+
+        if signal.getsignal(signal.SIGINT) is gac_dmc.stopped_while_starting:
+            signal.signal(signal.SIGINT, signal.default_int_handler)  # the line below from now on
         try:
             main(argv)
             sys.stdout.flush()

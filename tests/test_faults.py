@@ -361,6 +361,18 @@ def test_bad_trainer_input_is_one_line_and_writes_nothing(tmp_path, args, env, m
 
 
 @pytest.mark.slow
+def test_a_ctrl_c_while_a_program_imports_is_one_line():
+    """`python -m gac_dmc.<program>` imports the package with sys.argv[0] still "-m"; a SIGINT
+    then, inside a library's import, is one line and 130, not a traceback."""
+    code = ("import sys; sys.argv = ['-m']; import gac_dmc, os, signal; "
+            "os.kill(os.getpid(), signal.SIGINT); import torch")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=REPO, timeout=HANG_GUARD_S)
+    assert proc.returncode == 128 + 2 and proc.stderr.strip().splitlines() == [
+        "gac_dmc: stopped by SIGINT (Ctrl-C) while starting; nothing was written"], proc.stderr
+
+
+@pytest.mark.slow
 def test_unwritable_workdir_and_empty_evaluation_are_one_line(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("")
