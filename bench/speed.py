@@ -249,9 +249,9 @@ def main(argv: list[str]) -> None:
     from gac_dmc.cli import flag_argument
     from gac_dmc.config import ConfigError, require_config_file
 
-    unknown = [a for a in _AGENTS.value if a not in AGENTS]
-    if unknown:
-        sys.exit(f"bench/speed.py: error: unknown agent {unknown[0]!r}; valid agents: "
+    strangers = [a for a in _AGENTS.value if a not in AGENTS]
+    if strangers:
+        sys.exit(f"bench/speed.py: error: unknown agent {strangers[0]!r}; valid agents: "
                  f"{', '.join(sorted(AGENTS))}")
     from gac_dmc.envs import suite_task
 
@@ -262,9 +262,10 @@ def main(argv: list[str]) -> None:
         sys.exit(f"bench/speed.py: error: {e}")
     small = [f"--{f.name}={f.value}" for f in (_THREADS, _WIDTH, _BATCH, _UPDATES, _REPEATS,
                                                  _STEPS, _REPEAT) if f.value < 1]
-    if small or _WARMUP.value < 0:
-        sys.exit(f"bench/speed.py: error: {', '.join(small) or f'--warmup_steps={_WARMUP.value}'}"
-                 ": sizes, counts and threads must be positive (--warmup_steps >= 0)")
+    small += [f"--warmup_steps={_WARMUP.value}"] if _WARMUP.value < 0 else []
+    if small:
+        sys.exit(f"bench/speed.py: error: {', '.join(small)}: sizes, counts and threads must be "
+                 "positive (--warmup_steps >= 0)")
 
     agent_config = flag_argument(sys.argv, "agent_config")
     try:

@@ -11,6 +11,7 @@ from typing import Callable
 
 from absl import app, flags, logging
 
+from gac_dmc import stopped_while_starting
 from gac_dmc.gl import GLConfigError
 
 
@@ -40,17 +41,18 @@ def flag_argument(argv: list[str], name: str) -> str | None:
 
 def error_text(e: BaseException) -> str:
     """An exception's message as one plain line. ml_collections wraps a KeyError, whose str() is
-    the repr of its message (escaped quotes, a literal \\n), in an AttributeError."""
+    the repr of its message (escaped quotes, a literal \\n), in an AttributeError, and gives a
+    config file's error with its whole traceback: that becomes the error and the file's line."""
     while e.args and isinstance(e.args[0], BaseException):
         e = e.args[0]
     text = e.args[0] if isinstance(e, KeyError) and e.args and isinstance(e.args[0], str) \
         else str(e)
     lines = [line.strip() for line in text.splitlines() if line.strip()]
-    if any(line.startswith("Traceback (most recent call last)") for line in lines):
-        # A config file that raised: ml_collections puts the whole traceback in the message.
-        head = lines[0].split(": Error whilst parsing config file")[0]
-        frames = [line for line in lines if line.startswith('File "') and "site-packages" not in line]
-        where = f" ({frames[-1].split(', in ')[0]})" if frames else ""
+    head, raised, _ = lines[0].partition(": Error whilst parsing config file") if lines else ("",) * 3
+    if raised:  # ml_collections puts the config file's whole traceback into its message
+        path = head.partition("--config=")[2].partition(":")[0]
+        frames = [line.split(", in ")[0] for line in lines if line.startswith(f'File "{path}"')]
+        where = f" ({frames[-1]})" if path and frames else ""
         return f"{head}: the config file raised {lines[-1]}{where}"
     return "; ".join(lines)
 
@@ -87,9 +89,7 @@ def run_app(main: Callable[[list[str]], None], prog: str,
     what the program writes is atomic, so all leave only whole files behind."""
 
     def quietly(argv: list[str]) -> None:
-        import gac_dmc
-
-        if signal.getsignal(signal.SIGINT) is gac_dmc.stopped_while_starting:
+        if signal.getsignal(signal.SIGINT) is stopped_while_starting:
             signal.signal(signal.SIGINT, signal.default_int_handler)  # the line below from now on
         try:
             main(argv)

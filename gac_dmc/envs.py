@@ -14,15 +14,6 @@ from dm_env import specs
 from gac_dmc.gl import select_mujoco_gl
 from gac_dmc.rng import mt19937_from_tree, mt19937_to_tree
 
-def _mujoco():
-    """mujoco, imported on first use: it reads MUJOCO_GL when imported, so tools that only name
-    tasks (results, plots) never need a GL backend, and a bad one is reported where it is chosen."""
-    select_mujoco_gl()
-    import mujoco
-
-    return mujoco
-
-
 class _DropSuiteModelDeprecations(logging.Filter):
     """MuJoCo's compiler warns that dm_control's own cheetah model uses `settotalmass`, at every
     load of it: a line on every cheetah process's stderr that no user can act on."""
@@ -141,7 +132,9 @@ class SuiteSnapshot(Wrapper):
         return self._control_steps
 
     def get_state(self) -> dict[str, Any]:
-        mujoco, physics = _mujoco(), self._env.physics
+        import mujoco  # here: importing it reads MUJOCO_GL, which tools that only name tasks lack
+
+        physics = self._env.physics
         # Everything mj_step reads: time, qpos, qvel, act, the solver's warm start, controls,
         # mocap, userdata.
         which = mujoco.mjtState.mjSTATE_INTEGRATION
@@ -159,7 +152,9 @@ class SuiteSnapshot(Wrapper):
         env = self._env
         env.task.random.set_state(mt19937_from_tree(state["episode_start_random"]))
         self.reset()
-        mujoco, physics = _mujoco(), env.physics
+        import mujoco
+
+        physics = env.physics
         which = mujoco.mjtState.mjSTATE_INTEGRATION
         integration = np.asarray(state["integration"], dtype=np.float64)
         expected = mujoco.mj_stateSize(physics.model.ptr, which)

@@ -14,6 +14,7 @@ only by the change after it: a paired comparison that costs only the steps after
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 import shutil
@@ -50,10 +51,11 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
 
     new = RunPaths(dst.root + FORK_TMP_SUFFIX)
     shutil.rmtree(new.root, ignore_errors=True)
-    made = os.path.dirname(dst.root)  # the highest folder above the fork that it creates
-    while not os.path.exists(os.path.dirname(made)):
-        made = os.path.dirname(made)
-    made = None if os.path.exists(made) else made
+    missing = []  # the folders above the fork that it creates, lowest first
+    parent = os.path.dirname(dst.root)
+    while not os.path.exists(parent):
+        missing.append(parent)
+        parent = os.path.dirname(parent)
     try:
         checkpoint = os.path.join(new.checkpoints, str(step))
         shutil.copytree(os.path.join(src.checkpoints, str(step)), checkpoint)
@@ -95,7 +97,10 @@ def fork_run(source: str, step: int, workdir: str) -> RunPaths:
             os.rmdir(dst.root)  # empty, checked above
         os.rename(new.root, dst.root)
     except BaseException:
-        shutil.rmtree(made or new.root, ignore_errors=True)
+        shutil.rmtree(new.root, ignore_errors=True)
+        for folder in missing:  # each while empty: another run may have come to share it
+            with contextlib.suppress(OSError):
+                os.rmdir(folder)
         raise
     return dst
 

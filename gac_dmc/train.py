@@ -60,6 +60,10 @@ class Diverged(RuntimeError):
     """A loss or parameter became NaN or infinite; nothing non-finite is checkpointed."""
 
 
+# Fields whose change leaves every trained step as it was: what is saved and when, and the budget.
+HISTORY_NEUTRAL = {"num_env_steps", "eval_interval", "checkpoint_interval", "keep_checkpoints"}
+
+
 class StopRequest:
     """The first SIGTERM or SIGINT, acted on between agent steps. Installed when the trainer
     starts, so that one arriving while it builds and restores is not lost either (a
@@ -209,14 +213,18 @@ class Trainer:
         saved policies of: those would stay, scored, beside a history that no longer made them."""
         from gac_dmc.checkpointing import IncompatibleCheckpoint
 
-        if not self.config_change:
-            return
+        if self.config.num_env_steps < step:
+            raise IncompatibleCheckpoint(
+                f"the run resumes from env step {step}, above num_env_steps "
+                f"{self.config.num_env_steps}: keep a budget of at least {step}, or fork the run "
+                "at a full checkpoint within the new budget (python -m gac_dmc.fork)")
+        if set(self.config_change) <= HISTORY_NEUTRAL:
+            return  # the steps are trained again as they were: their saved policies still fit
         later = [t for t in self.policy_store.steps() if t > step]
-        if later or self.config.num_env_steps < step:
+        if later:
             saved = (f"policy checkpoint {later[0]}" if len(later) == 1 else
                      f"policy checkpoints {later[0]}-{later[-1]}")
-            what = (f"{saved} of the config before the change would stay beside the new "
-                    "training" if later else f"num_env_steps {self.config.num_env_steps} is below it")
+            what = f"{saved} of the config before the change would stay beside the new training"
             if step == 0:  # no full checkpoint: nothing to fork
                 raise IncompatibleCheckpoint(
                     f"the run has no full checkpoint to resume from, and {what}; train the changed "

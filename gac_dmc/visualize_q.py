@@ -3,7 +3,8 @@
 
 At a state reached by the deterministic policy on the first evaluation episode, draws each critic's
 Q, their max and min and pi_E's weights softmax(beta_t * q) over action dims (--dims), the other
-dims held at the policy's action, with pi_E's sampled candidates marked. Writes `<workdir>/plots/q_<step>.png`.
+dims held at the policy's action, with pi_E's sampled candidates marked. Writes
+`<workdir>/plots/q_<step>.png`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.workdir import RunPaths, open_new
 
 _PROG = "gac_dmc.visualize_q"
+
 
 def q_slice(agent, obs, dims: tuple[int, int], resolution: int):
     """The grid [R], the critics' values [num_critics, R, R] (rows: dims[1]) and the base action."""

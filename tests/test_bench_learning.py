@@ -52,7 +52,7 @@ def test_table_puts_each_seed_beside_the_anchors(tmp_path):
 
 
 @pytest.mark.slow
-def test_grid_of_another_config_runs_it_and_names_it_in_the_table(tmp_path):
+def test_grid_of_another_config_runs_it_and_names_it_in_its_variant(tmp_path):
     script = os.path.join(REPO, "bench", "learning.py")
     common = ["--config=configs/gac_plus.py", f"--root={tmp_path / 'runs'}",
               "--tasks=walker-run", f"--results={tmp_path / 'learning.csv'}",

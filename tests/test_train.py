@@ -131,13 +131,20 @@ def test_a_change_that_would_retrain_saved_policies_is_refused_with_the_fork_to_
         "the run resumes from env step 800, and policy checkpoint 1200 of the config before the "
         f"change would stay beside the new training; fork it there (python -m gac_dmc.fork "
         f"--run={workdir} --step=800 --workdir=<new folder>) and train the fork with the change")
-    shutil.rmtree(paths.checkpoints)  # killed before its first full checkpoint, as it were
-    with trainer_here(workdir, tiny_config({"agent.beta": 2.0}), True) as trainer:
-        with pytest.raises(IncompatibleCheckpoint, match="^the run has no full checkpoint to "
-                           "resume from, and policy checkpoints 400-1200 of the config before"):
-            trainer.run()
     assert open(paths.config).read() == saved and not os.path.exists(paths.config_changes)
     assert sorted(os.listdir(paths.policy), key=int) == ["0", "400", "800", "1200"]
+    # A longer budget trains the same steps again: their saved policies still fit.
+    assert train_here(workdir, tiny_config({"num_env_steps": 1600}), True) == 0
+    assert sorted(os.listdir(paths.policy), key=int) == ["0", "400", "800", "1200", "1600"]
+    os.remove(paths.done)
+    shutil.rmtree(paths.checkpoints)  # killed before its first full checkpoint, as it were
+    saved = open(paths.config).read()
+    with trainer_here(workdir, tiny_config({"num_env_steps": 1600, "agent.beta": 2.0}),
+                      True) as trainer:
+        with pytest.raises(IncompatibleCheckpoint, match="^the run has no full checkpoint to "
+                           "resume from, and policy checkpoints 400-1600 of the config before"):
+            trainer.run()
+    assert open(paths.config).read() == saved
 
 
 def test_a_second_trainer_on_the_same_workdir_is_refused(tmp_path):

@@ -11,10 +11,9 @@ import pytest
 from conftest import HANG_GUARD_S, REPO, run_module
 from gac_dmc.visualize_q import draw
 
-# Every test here runs gac_dmc.visualize_q on the tiny run as a subprocess.
-pytestmark = pytest.mark.slow
 
 
+@pytest.mark.slow
 def test_visualize_q_writes_a_png_into_plots(tiny_run, tmp_path):
     workdir = str(tmp_path / "run")
     shutil.copytree(tiny_run, workdir)
@@ -28,6 +27,7 @@ def test_visualize_q_writes_a_png_into_plots(tiny_run, tmp_path):
     assert os.listdir(os.path.join(workdir, "plots")) == ["q_800.png"]  # no temporary left
 
 
+@pytest.mark.slow
 def test_visualize_q_rejects_bad_dims_with_one_line(tiny_run):
     proc = run_module("gac_dmc.visualize_q", f"--workdir={tiny_run}", "--step=800", "--dims=0,6")
     assert proc.returncode != 0
@@ -39,6 +39,7 @@ def test_visualize_q_rejects_bad_dims_with_one_line(tiny_run):
         "--rollout_steps >= 0"]
 
 
+@pytest.mark.slow
 def test_a_bad_gl_backend_is_one_line_and_reading_tools_need_none(tiny_run):
     """Tools that build a task report a bad MUJOCO_GL in one line; those that only read the run's
     files (status, plots) run without importing mujoco."""
