@@ -364,7 +364,10 @@ def test_bad_trainer_input_is_one_line_and_writes_nothing(tmp_path, args, env, m
 def test_a_ctrl_c_while_a_program_imports_is_one_line():
     """`python -m gac_dmc.<program>` imports the package with sys.argv[0] still "-m"; a SIGINT
     then, inside a library's import, is one line and 130, not a traceback."""
-    code = ("import sys; sys.argv = ['-m']; import gac_dmc, os, signal, threading, time; "
+    # Python's own SIGINT handling, as a program started at a terminal has it (pytest-xdist's
+    # workers pass an ignored SIGINT on, which gac_dmc keeps ignored).
+    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
+            "sys.argv = ['-m']; import gac_dmc, os, threading, time; "
             "threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start(); "
             "import torch; time.sleep(60)")  # torch's import takes seconds: mostly inside it
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
