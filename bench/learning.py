@@ -235,7 +235,8 @@ def require_table_rows(rows: list[dict], variants: list[str]) -> None:
 
     unknown = [a for a in _AGENTS.value if a not in AGENTS]
     if unknown:
-        raise ConfigError(f"unknown agent {unknown[0]!r}; valid agents: {', '.join(sorted(AGENTS))}")
+        raise ConfigError(f"unknown agent {unknown[0]!r}; valid agents: "
+                          f"{', '.join(sorted(AGENTS))}")
     require_rows({_RESULTS.value: rows}, variants, [])
     names = {name for spec in variants for name in results.variant_names(spec)}
     held = sorted({r["task"] for r in rows if r["variant"] in names})

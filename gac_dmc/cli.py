@@ -48,7 +48,8 @@ def error_text(e: BaseException) -> str:
     text = e.args[0] if isinstance(e, KeyError) and e.args and isinstance(e.args[0], str) \
         else str(e)
     lines = [line.strip() for line in text.splitlines() if line.strip()]
-    head, raised, _ = lines[0].partition(": Error whilst parsing config file") if lines else ("",) * 3
+    head, raised, _ = (lines[0].partition(": Error whilst parsing config file") if lines
+                       else ("", "", ""))
     if raised:  # ml_collections puts the config file's whole traceback into its message
         path = head.partition("--config=")[2].partition(":")[0]
         frames = [line.split(", in ")[0] for line in lines if line.startswith(f'File "{path}"')]

@@ -242,8 +242,8 @@ def _check_fields(config: ml_collections.ConfigDict, defaults: ml_collections.Co
             _check_fields(config[key], defaults[key], f"{prefix}{key}.")
     missing = [key for key in defaults if key not in config]
     if missing:
-        raise ConfigError(f"the config lacks {', '.join(prefix + k for k in missing)}: build config "
-                          "files on gac_dmc.config.base_config")
+        raise ConfigError(f"the config lacks {', '.join(prefix + k for k in missing)}: build "
+                          "config files on gac_dmc.config.base_config")
 
 
 def validate(config: ml_collections.ConfigDict) -> None:
