@@ -231,12 +231,10 @@ def run_grid() -> None:
 def require_table_rows(rows: list[dict], variants: list[str]) -> None:
     """A table of a mistyped variant, task or agent would print only dashes: each is named, with
     what the results hold."""
-    from gac_dmc.agents import AGENTS
+    from gac_dmc.agents import unknown_agent
 
-    unknown = [a for a in _AGENTS.value if a not in AGENTS]
-    if unknown:
-        raise ConfigError(f"unknown agent {unknown[0]!r}; valid agents: "
-                          f"{', '.join(sorted(AGENTS))}")
+    if problem := unknown_agent(_AGENTS.value):
+        raise ConfigError(problem)
     require_rows({_RESULTS.value: rows}, variants, [])
     names = {name for spec in variants for name in results.variant_names(spec)}
     held = sorted({r["task"] for r in rows if r["variant"] in names})

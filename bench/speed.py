@@ -245,14 +245,12 @@ def main(argv: list[str]) -> None:
     if unknown:
         sys.exit(f"bench/speed.py: error: unknown --parts {', '.join(unknown)}; choose from "
                  f"{', '.join(PARTS)}")
-    from gac_dmc.agents import AGENTS
+    from gac_dmc.agents import unknown_agent
     from gac_dmc.cli import flag_argument
     from gac_dmc.config import ConfigError, require_config_file
 
-    strangers = [a for a in _AGENTS.value if a not in AGENTS]
-    if strangers:
-        sys.exit(f"bench/speed.py: error: unknown agent {strangers[0]!r}; valid agents: "
-                 f"{', '.join(sorted(AGENTS))}")
+    if problem := unknown_agent(_AGENTS.value):
+        sys.exit(f"bench/speed.py: error: {problem}")
     from gac_dmc.envs import suite_task
 
     try:

@@ -10,7 +10,7 @@ from typing import Any
 
 import ml_collections
 
-from gac_dmc.agents import AGENTS, CHOICES, FIELDS, TRAINER_FIELDS, readers
+from gac_dmc.agents import AGENTS, CHOICES, FIELDS, TRAINER_FIELDS, readers, unknown_agent
 
 # Fields that change how fast a run goes, and at most the float rounding of what it computes (the
 # thread count changes how matmuls and QR sum); a resumed run may change them without
@@ -250,9 +250,8 @@ def validate(config: ml_collections.ConfigDict) -> None:
     """Reject values that cannot work before any file is written or any environment is built."""
     defaults = base_config(config.task if "task" in config else "walker-walk")
     _check_fields(config, defaults)
-    if config.agent.name not in AGENTS:
-        raise ConfigError(
-            f"unknown agent {config.agent.name!r}; valid agents: {', '.join(sorted(AGENTS))}")
+    if problem := unknown_agent([config.agent.name]):
+        raise ConfigError(problem)
     _check_tuple_types(config, defaults)
     _check_finite(config)
     _positive(config, ("num_env_steps", "action_repeat", "batch_size", "replay_capacity",

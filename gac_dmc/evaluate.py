@@ -22,7 +22,7 @@ from absl import flags, logging
 from gac_dmc.checkpointing import IncompatibleCheckpoint, finalized_steps
 from gac_dmc.cli import run_app
 from gac_dmc.episode import CtrlC, run_episode
-from gac_dmc.gl import GLConfigError, nvidia_gpu_visible, select_mujoco_gl
+from gac_dmc.gl import nvidia_gpu_visible, select_mujoco_gl
 from gac_dmc.metrics import RowsError
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
 from gac_dmc.video import RenderError, VideoWriteError
@@ -116,7 +116,7 @@ class Evaluator:
 
     def __init__(self, paths: RunPaths):
         from gac_dmc.config import read_saved
-        from gac_dmc.metrics import MetricsWriter, best_score, read_rows, score_row_problem
+        from gac_dmc.metrics import best_score, read_rows, score_row_problem
         from gac_dmc.video import remove_partial_videos
 
         self.paths = paths
@@ -128,9 +128,7 @@ class Evaluator:
         self.scored = {r["step"] for r in rows}
         self.best = best_score(rows)
         remove_partial_videos(paths.eval_videos)
-        # Rewrites the rows read above without a row torn by a kill, then appends.
-        self.writer = MetricsWriter(paths.eval_scores, paths.eval_tensorboard,
-                                    max(self.scored, default=-1))
+        self._writer = None  # opened by the first score, so a failed start leaves no empty logs
 
     def wants_video(self, step: int, index: int) -> bool:
         """--video_every's choice, or by default: all on a GPU, a few on a CPU."""
@@ -157,7 +155,7 @@ class Evaluator:
         except (CheckpointError, ValueError) as e:
             print(f"gac_dmc.evaluate: checkpoint {path} failed: {e}", file=sys.stderr, flush=True)
             row = {"step": step, "status": "failed", "error": str(e), "evaluated_at": time.time()}
-        self.writer.write(row)
+        self._write(row)
         self.scored.add(step)
         if row["status"] == "ok":
             if self.best is None or row["return_mean"] > self.best["return_mean"]:
@@ -166,6 +164,14 @@ class Evaluator:
                                   {"step": step, "return_mean": row["return_mean"]})
             print(f"step {step}: return {row['return_mean']:.1f} +- {row['return_std']:.1f} "
                   f"({row['eval_seconds']:.1f} s)", flush=True)
+
+    def _write(self, row: dict) -> None:
+        from gac_dmc.metrics import MetricsWriter
+
+        if self._writer is None:  # rewrites the rows read so far without one torn by a kill
+            self._writer = MetricsWriter(self.paths.eval_scores, self.paths.eval_tensorboard,
+                                         max(self.scored, default=-1))
+        self._writer.write(row)
 
     def run(self, once: bool, poll_seconds: float) -> None:
         reported = None
@@ -180,7 +186,8 @@ class Evaluator:
                 break
             reported = self._report_failure(reported) if failed else None
             time.sleep(poll_seconds)
-        self.writer.close()
+        if self._writer is not None:
+            self._writer.close()
 
     def _report_failure(self, reported: str | None) -> str:
         """Says once that the trainer stopped with an error, and goes on following: rerunning
@@ -232,10 +239,7 @@ def main(argv: list[str]) -> None:
         return
     logging.set_verbosity(logging.WARNING)
     signal.signal(signal.SIGINT, CtrlC.handle)
-    try:
-        select_mujoco_gl()
-    except GLConfigError as e:
-        sys.exit(f"gac_dmc.evaluate: error: {e}")
+    select_mujoco_gl()  # a bad MUJOCO_GL: run_app's one line
     from gac_dmc.config import ConfigError
 
     try:
@@ -260,8 +264,11 @@ def main(argv: list[str]) -> None:
         if not _ONCE.value and not os.path.exists(paths.config):
             raise EvalError(f"{_WORKDIR.value} is not a gac_dmc run (no config.json): check "
                             "--workdir, or pass --wait_for_run to wait for a trainer to start it")
+        made_eval_dir = not os.path.exists(paths.eval_dir)
+        evaluator = None
         try:
-            Evaluator(paths).run(_ONCE.value, _POLL.value)
+            evaluator = Evaluator(paths)  # holds eval/'s lock from here
+            evaluator.run(_ONCE.value, _POLL.value)
         except BrokenPipeError:
             raise  # a reader of stdout that stopped: run_app ends the program quietly
         except VideoWriteError as e:
@@ -269,13 +276,16 @@ def main(argv: list[str]) -> None:
         except OSError as e:  # the scores, best.json, TensorBoard's events, the run's files
             raise EvalError(f"{e.filename or paths.eval_dir}: {e.strerror or e}; free space or "
                             f"fix permissions, {_RERUN}") from None
+        finally:
+            if made_eval_dir and evaluator is not None:  # made here, for scores that never came
+                _remove_if_unscored(paths.eval_dir)
     except (EvalError, LockHeld, RenderError, IncompatibleCheckpoint, RowsError,
             LinkInRunFolder, ConfigError) as e:
         sys.exit(f"gac_dmc.evaluate: error: {e}")
 
 
 def _remove_if_unscored(folder: str) -> None:
-    """A folder made for one score that never came, and what it held by then (a lock, a
+    """A folder made for scores that never came, and what it held by then (a lock, a
     half-rendered video's temporary file)."""
     if not os.path.exists(os.path.join(folder, "scores.jsonl")):
         shutil.rmtree(folder, ignore_errors=True)

@@ -19,15 +19,15 @@ def load_policy(path: str, agent_overrides: dict[str, Any] | None = None, seed: 
     """The agent saved in a policy checkpoint folder, ready for act(obs, "eval"), and its metadata;
     `agent_overrides` (config.agent fields, as config.with_agent_overrides takes them) change how
     it acts."""
-    from gac_dmc.agents import AGENTS, make_agent
+    from gac_dmc.agents import make_agent, unknown_agent
     from gac_dmc.checkpointing import IncompatibleCheckpoint, restore_path
     from gac_dmc.config import saved_config, with_agent_overrides
 
     tree, meta = restore_path(path)
     try:  # fields added since the checkpoint was written hold what it used: their defaults
         config = saved_config(meta["config"])
-        if config.agent.name not in AGENTS:
-            raise ValueError(f"unknown agent {config.agent.name!r}")
+        if problem := unknown_agent([config.agent.name]):
+            raise ValueError(problem)
     except (KeyError, TypeError, ValueError) as e:
         raise IncompatibleCheckpoint(f"{path} does not fit this gac_dmc's agents: {e}") from None
     if agent_overrides:

@@ -23,7 +23,7 @@ from ml_collections import ConfigDict, config_flags
 from gac_dmc.cli import flag_argument, run_app, unknown_field_message
 from gac_dmc.config import ConfigError, config_to_dict, require_config_file, validate
 from gac_dmc.device import resolve_device, slow_bf16_warning
-from gac_dmc.gl import GLConfigError, select_mujoco_gl
+from gac_dmc.gl import select_mujoco_gl
 from gac_dmc.kill_points import kill_at
 from gac_dmc.metrics import first_reward_step
 from gac_dmc.progress import RemainingTime
@@ -461,10 +461,7 @@ def main(argv: list[str]) -> None:
     stop = StopRequest()
     stop.install()
     logging.set_verbosity(logging.WARNING)  # library INFO lines would bury the progress lines
-    try:
-        select_mujoco_gl()
-    except GLConfigError as e:
-        sys.exit(f"gac_dmc.train: error: {e}")
+    select_mujoco_gl()  # a bad MUJOCO_GL: run_app's one line
     try:
         config = flags.FLAGS.config
         config.task  # a config file that failed to load raises here

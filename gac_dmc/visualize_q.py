@@ -71,10 +71,9 @@ def draw(path: str, title: str, grid, q, base, weights, candidates, dims) -> Non
 def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int],
               resolution: int, seed: int) -> str:
     """Plots one checkpoint's Q slice; returns the PNG's path."""
-    import numpy as np
     import torch
 
-    from gac_dmc.agents.gac import beta_t, choose_q, pi_e_candidates
+    from gac_dmc.agents.gac import beta_t, choose_q, pi_e_candidates, pi_e_log_weights
     from gac_dmc.envs import make_env
 
     paths = RunPaths(os.path.abspath(workdir))
@@ -95,7 +94,10 @@ def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int]
     beta = beta_t(a["beta"], max(step - config["warmup_steps"], 0), a["epoch_env_steps"])
     generator = torch.Generator().manual_seed(seed)
     q_max = choose_q(torch.as_tensor(q).flatten(1), a.get("q_choice", "max"), generator)
-    weights = torch.softmax(beta * q_max, 0).view(resolution, resolution).numpy()
+    try:
+        weights = pi_e_log_weights(q_max, beta).exp().view(resolution, resolution).numpy()
+    except FloatingPointError as e:
+        raise ValueError(f"step {step}'s critics, over the slice: {e}") from None
     candidates = None
     policy = agent.actor(agent.observe(obs, "eval"))
     if isinstance(policy, tuple):  # a Gaussian actor: pi_E's candidates exist
@@ -106,7 +108,7 @@ def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int]
     path = os.path.join(paths.root, "plots", f"q_{step}.png")
     title = (f"{config['task']} {a['name']} step {step}, state after {rollout_steps} eval steps, "
              f"beta_t {beta:g}")
-    draw(path, title, grid, q, base, np.asarray(weights), candidates, dims)
+    draw(path, title, grid, q, base, weights, candidates, dims)
     return path
 
 

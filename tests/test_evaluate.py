@@ -262,14 +262,21 @@ def _top_level_atoms(path: str) -> list[str]:
     return names
 
 
-def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path):
-    proc = run_evaluate(f"--checkpoint={tiny_run}/policy/0", f"--output_dir={tmp_path}/x",
-                        "--video_every=1", check=False,
+@pytest.mark.parametrize("mode", ["checkpoint", "workdir"])
+def test_unavailable_gl_backend_is_one_clear_line(tiny_run, tmp_path, mode):
+    if mode == "checkpoint":
+        target, made = (f"--checkpoint={tiny_run}/policy/0", f"--output_dir={tmp_path}/x"), \
+            f"{tmp_path}/x"
+    else:
+        shutil.copytree(tiny_run, tmp_path / "run")
+        shutil.rmtree(tmp_path / "run" / "eval", ignore_errors=True)
+        target, made = (f"--workdir={tmp_path}/run", "--once"), f"{tmp_path}/run/eval"
+    proc = run_evaluate(*target, "--video_every=1", check=False,
                         env={"MUJOCO_GL": "glfw", "DISPLAY": ""})
     assert proc.returncode != 0
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "cannot render offscreen with MUJOCO_GL='glfw'" in lines[0]
-    assert not os.path.exists(f"{tmp_path}/x")  # made for the score, and taken away with it
+    assert not os.path.exists(made)  # made for the scores, and taken away with them
 
 
 @pytest.mark.parametrize("flags, message", [

@@ -59,6 +59,14 @@ def __getattr__(attr: str) -> type:
     raise AttributeError(f"module {__name__!r} has no attribute {attr!r}")
 
 
+def unknown_agent(names: Any) -> str | None:
+    """The one line that names the first of `names` that is no agent, with those that are."""
+    strangers = [name for name in names if name not in AGENTS]
+    if not strangers:
+        return None
+    return f"unknown agent {strangers[0]!r}; valid agents: {', '.join(sorted(AGENTS))}"
+
+
 def readers(field: str) -> list[str]:
     """The agents whose constructors read config.agent.<field>."""
     return [name for name, fields in FIELDS.items() if field in fields]

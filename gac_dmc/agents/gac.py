@@ -39,6 +39,14 @@ def pi_e_candidates(mu: torch.Tensor, sigma: torch.Tensor, num_samples: int, sam
     return torch.tanh(mu + sample_range * sigma * (2.0 * u - 1.0))
 
 
+def pi_e_log_weights(q_max: torch.Tensor, beta_t: float) -> torch.Tensor:
+    """pi_E's log-probabilities of its candidates, log softmax(beta_t * q_max)."""
+    scores = beta_t * q_max
+    if not torch.isfinite(scores).all():  # torch.multinomial would fail with a bare RuntimeError
+        raise FloatingPointError(f"pi_E's candidate score became {scores[~scores.isfinite()][0]}")
+    return torch.log_softmax(scores, dim=0)
+
+
 @torch.no_grad()
 def greedy_exploration(obs: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor, critic: Critic,
                        beta_t: float, num_samples: int, sample_range: float,
@@ -51,10 +59,7 @@ def greedy_exploration(obs: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor,
     """
     candidates = pi_e_candidates(mu, sigma, num_samples, sample_range, generator)
     q_max = choose_q(critic(obs.expand(num_samples, -1), candidates), q_choice, generator)
-    scores = beta_t * q_max
-    if not torch.isfinite(scores).all():  # torch.multinomial would fail with a bare RuntimeError
-        raise FloatingPointError(f"pi_E's candidate score became {scores[~scores.isfinite()][0]}")
-    log_weights = torch.log_softmax(scores, dim=0)
+    log_weights = pi_e_log_weights(q_max, beta_t)
     index = torch.multinomial(log_weights.exp(), 1, generator=generator)
     info = {
         "pi_e_entropy": float(-(log_weights.exp() * log_weights).sum()),
