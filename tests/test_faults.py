@@ -8,6 +8,7 @@ import random
 import shutil
 import subprocess
 import sys
+import textwrap
 
 import imageio.v2 as imageio
 import numpy as np
@@ -365,15 +366,29 @@ def test_a_ctrl_c_while_a_program_imports_is_one_line():
     """`python -m gac_dmc.<program>` imports the package with sys.argv[0] still "-m"; a SIGINT
     then, inside a library's import, is one line and 130, not a traceback."""
     # Python's own SIGINT handling, as a program started at a terminal has it (pytest-xdist's
-    # workers pass an ignored SIGINT on, which gac_dmc keeps ignored).
-    code = ("import signal, sys; signal.signal(signal.SIGINT, signal.default_int_handler); "
-            "sys.argv = ['-m']; import gac_dmc, os, threading, time; "
-            "threading.Timer(0.2, os.kill, (os.getpid(), signal.SIGINT)).start(); "
-            "import torch; time.sleep(60)")  # torch's import takes seconds: mostly inside it
+    # workers pass an ignored SIGINT on, which gac_dmc keeps ignored). The signal is sent from
+    # inside the import machinery, as torch's import begins, so it lands there on any machine.
+    code = textwrap.dedent("""
+        import signal, sys
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        sys.argv = ["-m"]
+        import gac_dmc, os
+
+        class InterruptTorchsImport:
+            def find_spec(self, name, path=None, target=None):
+                if name == "torch":
+                    os.kill(os.getpid(), signal.SIGINT)
+                return None  # the import goes on, to the next finder
+
+        sys.meta_path.insert(0, InterruptTorchsImport())
+        import torch
+        print("torch imported")
+        """)
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=REPO, timeout=HANG_GUARD_S)
     assert proc.returncode == 128 + 2 and proc.stderr.strip().splitlines() == [
         "gac_dmc: stopped by SIGINT (Ctrl-C) while starting; nothing was written"], proc.stderr
+    assert "torch imported" not in proc.stdout
 
 
 @pytest.mark.slow
