@@ -204,7 +204,7 @@ def test_a_disk_full_under_the_evaluator_is_one_line_and_leaves_no_torn_video(sm
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 1 and len(lines) == 1, lines
     assert lines[0].startswith("gac_dmc.evaluate: error: ") and "free space" in lines[0], lines
-    assert read_rows(paths.eval_scores) == [] and os.listdir(paths.eval_videos) == []
+    assert not os.path.exists(paths.eval_dir)  # made for scores that never came: taken away
     os.remove(small_disk / "filler")
     run_evaluate(*flags)
     assert [r["step"] for r in read_rows(paths.eval_scores)] == [0, 400, 800, 1200]
