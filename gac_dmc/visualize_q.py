@@ -73,7 +73,7 @@ def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int]
     """Plots one checkpoint's Q slice; returns the PNG's path."""
     import torch
 
-    from gac_dmc.agents.gac import beta_t, choose_q, pi_e_candidates, pi_e_log_weights
+    from gac_dmc.agents.gac import GAC, beta_t, choose_q, pi_e_candidates, pi_e_log_weights
     from gac_dmc.envs import make_env
 
     paths = RunPaths(os.path.abspath(workdir))
@@ -91,7 +91,10 @@ def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int]
     grid, q, base = q_slice(agent, obs, dims, resolution)
 
     a = config["agent"]
-    beta = beta_t(a["beta"], max(step - config["warmup_steps"], 0), a["epoch_env_steps"])
+    since = max(step - config["warmup_steps"], 0)
+    # Another agent's critics: pi_E's weights as GAC would have them, at the paper's schedule.
+    beta = (agent.beta_at(since) if isinstance(agent, GAC)
+            else beta_t(a["beta"], since, a["epoch_env_steps"]))
     generator = torch.Generator().manual_seed(seed)
     q_max = choose_q(torch.as_tensor(q).flatten(1), a.get("q_choice", "max"), generator)
     try:

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import HANG_GUARD_S, REPO, run_module
+from gac_dmc.policy import load_policy
 from gac_dmc.visualize_q import draw
 
 
@@ -61,3 +62,27 @@ def test_draw_takes_a_single_critic(tmp_path):
     draw(path, "one critic", grid, q, np.zeros(2), np.full((5, 5), 1 / 25), None, (0, 1))
     with open(path, "rb") as f:
         assert f.read(8) == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("greedy", [True, False])
+def test_pi_e_weights_are_the_agents_own(tiny_run, monkeypatch, greedy):
+    """The weights drawn are pi_E's at that step: beta_t's schedule, or uniform where the run
+    explored without re-weighting (greedy=False)."""
+    import gac_dmc.visualize_q as visualize_q
+
+    drawn = {}
+
+    def loaded(path):
+        agent, meta = load_policy(path)
+        agent.greedy = greedy
+        return agent, meta
+
+    monkeypatch.setattr(visualize_q, "load_policy", loaded)
+    monkeypatch.setattr(visualize_q, "draw", lambda *args: drawn.update(title=args[1],
+                                                                        weights=args[5]))
+    visualize_q.visualize(tiny_run, 800, 5, (1, 3), 11, 0)
+    agent, meta = load_policy(os.path.join(tiny_run, "policy", "800"))
+    beta = agent.beta_at(800 - meta["config"]["warmup_steps"]) if greedy else 0.0
+    assert drawn["title"].endswith(f"beta_t {beta:g}") and (beta > 0) == greedy
+    assert np.allclose(drawn["weights"].sum(), 1.0)
+    assert np.allclose(drawn["weights"], 1 / 121) != greedy

@@ -91,11 +91,17 @@ class GAC(SAC):
             return super().explore(obs, mu, log_std, step)
         if self.pi_e_start < 0:
             self.pi_e_start = step
-        # Without re-weighting (greedy=False) beta_t = 0 makes pi_E uniform over its candidates.
-        beta = (beta_t(self.beta, step - self.pi_e_start, self.epoch_env_steps) if self.greedy
-                else 0.0)
-        return greedy_exploration(obs, mu, log_std.exp(), self.critic, beta, self.num_samples,
-                                  self.sample_range, self.generator, self.q_choice)
+        return greedy_exploration(obs, mu, log_std.exp(), self.critic, self.beta_at(step),
+                                  self.num_samples, self.sample_range, self.generator,
+                                  self.q_choice)
+
+    def beta_at(self, step: int) -> float:
+        """pi_E's beta_t `step` env steps after warm-up, counted from pi_E's first action (from
+        the warm-up's end where that is not known, as in a policy checkpoint of pi_e_from=reward);
+        without re-weighting (greedy=False) 0, which makes pi_E uniform over its candidates."""
+        if not self.greedy:
+            return 0.0
+        return beta_t(self.beta, step - max(self.pi_e_start, 0), self.epoch_env_steps)
 
     def update(self, batch: dict[str, np.ndarray]) -> dict[str, float]:
         if not self.rewarded:
