@@ -12,6 +12,7 @@ SB3 needs the optional extra: pip install -e '.[bench]' (stable-baselines3, shim
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import platform
@@ -245,6 +246,15 @@ def main(argv: list[str]) -> None:
     if unknown:
         sys.exit(f"bench/speed.py: error: unknown --parts {', '.join(unknown)}; choose from "
                  f"{', '.join(PARTS)}")
+    if "sb3" in _PARTS.value:
+        try:
+            import stable_baselines3  # noqa: F401
+            if importlib.util.find_spec("shimmy") is None:  # importing it would start dm_control
+                raise ImportError("No module named 'shimmy'")
+        except ImportError as e:
+            sys.exit(f"bench/speed.py: error: --parts=sb3 needs the bench extra ({e}): "
+                     ".venv/bin/pip install -c constraints.txt -e '.[bench]', or leave sb3 out of "
+                     "--parts")
     from gac_dmc.agents import unknown_agent
     from gac_dmc.cli import flag_argument
     from gac_dmc.config import ConfigError, require_config_file

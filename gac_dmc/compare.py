@@ -20,6 +20,7 @@ from gac_dmc.curves import Groups, load_groups
 from gac_dmc.metrics import RowsError
 from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci, interquartile_mean
+from gac_dmc.workdir import save_figure_atomic, write_text_atomic
 
 _OUTPUT_DIR = flags.DEFINE_string(
     "output_dir", None, "Where to write; default <root>/compare, or <csv name>_compare/.")
@@ -82,16 +83,10 @@ def report(curves: Groups, output_dir: str) -> str:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    os.makedirs(output_dir, exist_ok=True)
-    tmp = os.path.join(output_dir, "comparison.tmp.png")
-    fig.savefig(tmp, dpi=100)
+    save_figure_atomic(fig, os.path.join(output_dir, "comparison.png"))
     plt.close(fig)
-    os.replace(tmp, os.path.join(output_dir, "comparison.png"))
     markdown = "\n".join(lines) + "\n"
-    with open(os.path.join(output_dir, "comparison.md.tmp"), "w") as f:
-        f.write(markdown)
-    os.replace(os.path.join(output_dir, "comparison.md.tmp"),
-               os.path.join(output_dir, "comparison.md"))
+    write_text_atomic(os.path.join(output_dir, "comparison.md"), markdown)
     return markdown
 
 

@@ -10,7 +10,8 @@ from typing import Any
 
 import ml_collections
 
-from gac_dmc.agents import AGENTS, CHOICES, FIELDS, TRAINER_FIELDS, readers, unknown_agent
+from gac_dmc.agents import (AGENTS, CHOICES, FIELDS, SHAPE_FIELDS, TRAINER_FIELDS, readers,
+                            unknown_agent)
 
 # Fields that change how fast a run goes, and at most the float rounding of what it computes (the
 # thread count changes how matmuls and QR sum); a resumed run may change them without
@@ -163,7 +164,8 @@ def base_config(task: str = "walker-walk") -> ml_collections.ConfigDict:
     a.beta_ub = 4.66
     a.delta = 23.53
     # TD3 and RRS: target policy noise (std, clipped at noise_clip), actor and target updates every
-    # policy_delay critic updates, Gaussian exploration noise std (in warm-up too).
+    # policy_delay critic updates, Gaussian exploration noise std (in warm-up too with
+    # warmup_actions=policy).
     a.policy_noise = 0.2
     a.noise_clip = 0.5
     a.policy_delay = 2
@@ -432,8 +434,7 @@ def _typed(value: str) -> Any:
 
 
 # What a saved policy fixes: the networks' shapes and their input normalisation.
-POLICY_FIELDS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
-                 "actor_width", "normalize_obs")
+POLICY_FIELDS = SHAPE_FIELDS + ("normalize_obs",)
 
 
 def with_agent_overrides(config: ml_collections.ConfigDict, overrides: dict[str, Any]

@@ -38,7 +38,8 @@ _NUM_EPISODES = flags.DEFINE_integer("num_episodes", 10, "Deterministic episodes
 _VIDEO_EVERY = flags.DEFINE_integer(
     "video_every", None, "Render the first episode of every k-th checkpoint (0: no videos). "
     "Default: every checkpoint when rendering on an NVIDIA GPU (MUJOCO_GL=egl); on a CPU, whose "
-    "renders take minutes, the checkpoints at multiples of 200k env steps and the final one.")
+    "renders take minutes, the checkpoints at multiples of 200k env steps and the final one. "
+    "--checkpoint with --output_dir renders its one checkpoint unless this is 0.")
 # On a CPU a 1000-step episode takes tens of seconds to minutes to render (BENCHMARKS.md): a video
 # per 200k env steps keeps rendering a few percent of the trainer's time at humanoid speeds.
 CPU_VIDEO_INTERVAL = 200_000

@@ -18,7 +18,7 @@ from gac_dmc.cli import run_app
 from gac_dmc.curves import Anchors, Groups, find_runs, load_groups, read_anchors
 from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci
-from gac_dmc.workdir import open_new
+from gac_dmc.workdir import save_figure_atomic
 
 _OUTPUT = flags.DEFINE_string(
     "output", None, "PNG to write; default <the one folder given>/plots/learning_curves.png.")
@@ -90,12 +90,8 @@ def plot(groups: Groups, output: str, anchors: Anchors | None = None) -> None:
             if ax.lines or ax.containers:
                 ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7)
     fig.tight_layout()
-    os.makedirs(os.path.dirname(os.path.abspath(output)), exist_ok=True)
-    tmp = output[:-len(".png")] + ".tmp.png"
-    with open_new(tmp, binary=True) as f:
-        fig.savefig(f, format="png", dpi=100)
+    save_figure_atomic(fig, output)
     plt.close(fig)
-    os.replace(tmp, output)
 
 
 def main(argv: list[str]) -> None:

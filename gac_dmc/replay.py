@@ -6,8 +6,6 @@ from typing import Any
 
 import numpy as np
 
-FIELDS = ("obs", "action", "reward", "discount", "next_obs")
-
 
 class ReplayBuffer:
     """Uniform replay over the last `capacity` transitions; float32 throughout."""

@@ -15,7 +15,7 @@ from absl import flags
 
 from gac_dmc.cli import run_app, run_reader_main
 from gac_dmc.policy import EVAL_SEED_BASE, load_policy
-from gac_dmc.workdir import RunPaths, open_new
+from gac_dmc.workdir import RunPaths, save_figure_atomic
 
 _PROG = "gac_dmc.visualize_q"
 
@@ -60,12 +60,8 @@ def draw(path: str, title: str, grid, q, base, weights, candidates, dims) -> Non
     axes[0][0].legend(loc="lower left", fontsize=7)
     fig.suptitle(title)
     fig.tight_layout()
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = f"{path}.tmp.png"
-    with open_new(tmp, binary=True) as f:
-        fig.savefig(f, format="png", dpi=100)
+    save_figure_atomic(fig, path)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int],

@@ -136,6 +136,25 @@ def write_json_atomic(path: str, obj: Any) -> None:
     os.replace(tmp, path)
 
 
+def write_text_atomic(path: str, text: str) -> None:
+    """A text file that readers see whole or not at all; its folder is made if missing."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}"
+    with open_new(tmp) as f:
+        f.write(text)
+    os.replace(tmp, path)
+
+
+def save_figure_atomic(fig: Any, path: str) -> None:
+    """A matplotlib figure as a PNG that readers see whole or not at all; its folder is made if
+    missing."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    with open_new(tmp, binary=True) as f:
+        fig.savefig(f, format="png", dpi=100)
+    os.replace(tmp, path)
+
+
 def read_json(path: str) -> Any:
     with open(path) as f:
         return json.load(f)

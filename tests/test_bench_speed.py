@@ -23,3 +23,19 @@ def test_a_bad_flag_is_one_line_before_any_measurement(flag, message):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 1 and proc.stdout == "" and len(lines) == 1, proc.stderr[-2000:]
     assert lines[0].startswith(f"bench/speed.py: error: {message}")
+
+
+def test_sb3_without_the_bench_extra_is_one_line_before_any_measurement(tmp_path):
+    """A missing Stable-Baselines3 used to surface as a traceback after the learner's timings."""
+    hidden = tmp_path / "stable_baselines3"
+    hidden.mkdir()  # shadows the installed package, as an install without the extra lacks it
+    (hidden / "__init__.py").write_text(
+        "raise ImportError(\"No module named 'stable_baselines3'\")\n")
+    env = {**os.environ, "PYTHONPATH": f"{tmp_path}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    proc = subprocess.run([sys.executable, os.path.join(REPO, "bench", "speed.py"),
+                           "--parts=learner,sb3", "--repeats=1", "--updates=1"],
+                          capture_output=True, text=True, cwd=REPO, env=env, timeout=HANG_GUARD_S)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 1 and proc.stdout == "" and len(lines) == 1, proc.stderr[-2000:]
+    assert lines[0].startswith("bench/speed.py: error: --parts=sb3 needs the bench extra"), lines
+    assert "pip install -c constraints.txt -e '.[bench]'" in lines[0]

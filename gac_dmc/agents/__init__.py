@@ -11,12 +11,16 @@ runs start, without it; an agent's class loads on first use (`agent_class`, or
 from __future__ import annotations
 
 import importlib
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # the class loads torch
+    from gac_dmc.agents.base import ActorCritic
 
 AGENTS = ("gac", "sac", "td3", "oac", "rrs")  # each is module gac_dmc.agents.<name>, class NAME
 
-_NETWORKS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
-             "actor_width", "init", "target_init")
+SHAPE_FIELDS = ("hidden_dims", "num_critics", "critic_blocks", "critic_width", "actor_blocks",
+                "actor_width")  # what the networks' parameter shapes follow
+_NETWORKS = SHAPE_FIELDS + ("init", "target_init")
 _TRAINING = ("actor_lr", "critic_lr", "gamma", "tau", "weight_decay", "bf16", "normalize_obs",
              "warmup_actions")
 _SOFT = ("alpha_lr", "init_alpha", "target_entropy", "target_pessimism", "log_std_min",
@@ -72,7 +76,8 @@ def readers(field: str) -> list[str]:
     return [name for name, fields in FIELDS.items() if field in fields]
 
 
-def make_agent(agent_config: Any, obs_dim: int, act_dim: int, *, device: str, seed: int):
+def make_agent(agent_config: Any, obs_dim: int, act_dim: int, *, device: str,
+               seed: int) -> ActorCritic:
     """Builds `agent_config.name` from exactly the fields FIELDS lists for it; bf16 None (auto)
     becomes whether `device` runs bf16 natively."""
     from gac_dmc.device import native_bf16

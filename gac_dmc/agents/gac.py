@@ -86,7 +86,10 @@ class GAC(SAC):
         self.rewarded = pi_e_from == "warmup"  # pi_E may start
         self.pi_e_start = 0 if self.rewarded else -1  # step argument of its first action; -1: none yet
 
-    def explore(self, obs, mu, log_std, step):
+    def explore(self, obs: torch.Tensor, mu: torch.Tensor, log_std: torch.Tensor,
+                step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """GAC explores with pi_E (greedy_exploration); with pi_e_from=reward, as SAC until the
+        critics have trained on a reward."""
         if not self.rewarded:
             return super().explore(obs, mu, log_std, step)
         if self.pi_e_start < 0:

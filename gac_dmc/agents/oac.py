@@ -38,7 +38,9 @@ class OAC(SAC):
         super().__init__(obs_dim, act_dim, **sac_kwargs)
         self.beta_ub, self.delta = beta_ub, delta
 
-    def explore(self, obs, mu, log_std, step):
+    def explore(self, obs: torch.Tensor, mu: torch.Tensor, log_std: torch.Tensor,
+                step: int) -> tuple[torch.Tensor, dict[str, float]]:
+        """OAC explores with its policy's std around the optimistically shifted mean."""
         mu_e = optimistic_mean(obs, mu, log_std.exp(), self.critic, self.beta_ub, self.delta)
         return tanh_gaussian_sample(mu_e, log_std, self.generator)[0], {
             "oac_shift": float((mu_e - mu).norm())}

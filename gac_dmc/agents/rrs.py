@@ -37,15 +37,18 @@ class RRS(TD3):
         """[num_heads * n, B] critic values as [num_heads, n, B]."""
         return q.view(self.num_heads, -1, q.shape[-1])
 
-    def td_target(self, reward, discount, next_q):
-        # Head k: r + b_k + gamma * discount * min over its own target critics, for each critic.
+    def td_target(self, reward: torch.Tensor, discount: torch.Tensor,
+                  next_q: torch.Tensor) -> torch.Tensor:
+        """Head k's target, for each of its critics: r + b_k + gamma * discount * the min over
+        head k's own target critics."""
         head_q = self.heads(next_q)
         target = (reward + self.reward_shifts[:, None]
                   + self.gamma * discount * head_q.min(1).values)
         return target[:, None, :].expand_as(head_q).reshape(next_q.shape)
 
-    def task_q(self, q):
-        # Head k learns the return of r + b_k: the task's return plus b_k / (1 - gamma).
+    def task_q(self, q: torch.Tensor) -> torch.Tensor:
+        """Critic values on the task's scale: head k learns the return of r + b_k, the task's
+        return plus b_k / (1 - gamma)."""
         shift = self.reward_shifts[:, None, None] / (1.0 - self.gamma)
         return (self.heads(q) - shift).reshape(q.shape)
 
@@ -53,7 +56,8 @@ class RRS(TD3):
         per_head = self.critic.num_critics // self.num_heads
         return [f"shift {b:+g}" for b in self.reward_shifts.tolist() for _ in range(per_head)]
 
-    def actor_q(self, q):
+    def actor_q(self, q: torch.Tensor) -> torch.Tensor:
+        """The followed head's first critic: the value the actor climbs."""
         return self.heads(q)[self.head, 0]
 
     def state(self) -> dict[str, Any]:
