@@ -30,6 +30,7 @@ from gac_dmc.curves import require_rows
 from gac_dmc.envs import published_task
 from gac_dmc.fork import fork_run
 from gac_dmc.metrics import RowsError
+from gac_dmc.workdir import run_folder
 from learning_table import (anchor_comparison, anchors_at, differences, first_reward_table,
                             table)
 
@@ -147,10 +148,10 @@ def forks() -> list[tuple[str, str]]:
     for task in _TASKS.value:
         for agent in _AGENTS.value:
             for seed in parse_seeds(_SEEDS.value):
-                run = os.path.join(task, agent, f"seed{seed}")
-                if not os.path.exists(os.path.join(root(), run, "config.json")):
-                    pairs.append((os.path.join(os.path.abspath(_FORK_FROM.value), run),
-                                  os.path.join(root(), run)))
+                workdir = run_folder(root(), task, agent, seed)
+                if not os.path.exists(os.path.join(workdir, "config.json")):
+                    pairs.append((run_folder(os.path.abspath(_FORK_FROM.value), task, agent, seed),
+                                  workdir))
     return pairs
 
 
@@ -177,7 +178,7 @@ def record(head: str) -> int:
     for task in _TASKS.value:
         for agent in _AGENTS.value:
             for seed in parse_seeds(_SEEDS.value):
-                workdir = os.path.join(root(), task, agent, f"seed{seed}")
+                workdir = run_folder(root(), task, agent, seed)
                 if os.path.exists(os.path.join(workdir, "config.json")):
                     used = bool(read_saved(os.path.join(workdir, "config.json"))
                                 .get("agent", {}).get("bf16"))

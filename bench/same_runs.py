@@ -20,6 +20,7 @@ from absl import flags
 from gac_dmc.checkpointing import CheckpointStore, flatten_tree, tree_differences
 from gac_dmc.cli import parse_seeds, run_app
 from gac_dmc.config import ConfigError, require_config_file
+from gac_dmc.workdir import run_folder
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -64,8 +65,7 @@ def main(argv: list[str]) -> None:
     identical = True
     for task in _TASKS.value:
         for seed in seeds:
-            trees = [train(os.path.abspath(config), os.path.join(_ROOT.value, task, name,
-                                                                  f"seed{seed}"), task, seed)
+            trees = [train(os.path.abspath(config), run_folder(_ROOT.value, task, name, seed), task, seed)
                      for name, config in (("a", _A.value), ("b", _B.value))]
             differ, only_a, only_b = tree_differences(*trees)
             identical &= not differ

@@ -84,7 +84,7 @@ def critic_agreement(workdir: str, step: int | None, states: int, actions: int, 
             row[key] = row[key].tolist()
         rows.append(row)
     name = "critic_agreement.json" if step is None else f"critic_agreement_{step}.json"
-    path = os.path.join(paths.root, "plots", name)
+    path = paths.plot(name)
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_json_atomic(path, {"states": states, "actions": actions, "seed": seed, "rows": rows})
     return rows, path

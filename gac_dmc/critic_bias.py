@@ -26,7 +26,7 @@ import numpy as np
 from absl import flags
 
 from gac_dmc.cli import run_app, run_reader_main
-from gac_dmc.workdir import write_json_atomic
+from gac_dmc.workdir import RunPaths, write_json_atomic
 
 _PROG = "gac_dmc.critic_bias"
 
@@ -147,7 +147,7 @@ def critic_bias(workdir: str, step: int | None, episodes: int) -> tuple[dict[str
         report["explore_step"] = explore_step
     if "log_alpha" in tree["agent"]:
         report["alpha"] = float(np.exp(np.asarray(tree["agent"]["log_alpha"])))
-    path = os.path.join(os.path.abspath(workdir), "plots", f"critic_bias_{step}.json")
+    path = RunPaths(os.path.abspath(workdir)).plot(f"critic_bias_{step}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_json_atomic(path, report)
     return report, path

@@ -20,7 +20,7 @@ import numpy as np
 from absl import flags
 
 from gac_dmc.cli import run_app, run_reader_main
-from gac_dmc.workdir import write_json_atomic
+from gac_dmc.workdir import RunPaths, write_json_atomic
 
 _PROG = "gac_dmc.exploration_report"
 
@@ -54,7 +54,7 @@ def exploration_report(workdir: str, step: int | None, window: int, from_positio
     report = {"task": config.task, "agent": config.agent.name, "step": full.step,
               "window": window, "warmup_steps": config.warmup_steps,
               "from_position": from_position, "observation": observation, "rows": rows}
-    path = os.path.join(os.path.abspath(workdir), "plots", f"exploration_{full.step}.json")
+    path = RunPaths(os.path.abspath(workdir)).plot(f"exploration_{full.step}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     write_json_atomic(path, report)
     return report, path

@@ -27,7 +27,7 @@ import numpy as np
 from absl import flags
 
 from gac_dmc.cli import run_app, run_reader_main
-from gac_dmc.workdir import write_json_atomic
+from gac_dmc.workdir import RunPaths, write_json_atomic
 
 _PROG = "gac_dmc.exploration_rollout"
 AS_RUN = "as_run"
@@ -113,7 +113,6 @@ def exploration_rollout(workdir: str, step: int | None, explore_with: list[str],
     from gac_dmc.envs import check_observation_size, make_env, observation_column
     from gac_dmc.policy import EVAL_SEED_BASE, load_policy
     from gac_dmc.stats import window_rows
-    from gac_dmc.workdir import RunPaths
 
     if not os.path.isdir(workdir):
         raise ValueError(f"no run folder at {workdir}")
@@ -169,7 +168,7 @@ def exploration_rollout(workdir: str, step: int | None, explore_with: list[str],
               "explore_step": explore_step, "episodes": episodes, "seed": seed,
               "from_position": from_position, "observation": observation, "rows": rows,
               "paired_differences": paired_differences(rows)}
-    out = os.path.join(paths.root, "plots", f"exploration_rollout_{step}.json")
+    out = paths.plot(f"exploration_rollout_{step}.json")
     os.makedirs(os.path.dirname(out), exist_ok=True)
     write_json_atomic(out, report)
     return report, out

@@ -18,7 +18,7 @@ from gac_dmc.cli import run_app
 from gac_dmc.curves import Anchors, Groups, find_runs, load_groups, read_anchors
 from gac_dmc.results import ResultsError
 from gac_dmc.stats import bootstrap_ci
-from gac_dmc.workdir import save_figure_atomic
+from gac_dmc.workdir import RunPaths, save_figure_atomic
 
 _OUTPUT = flags.DEFINE_string(
     "output", None, "PNG to write; default <the one folder given>/plots/learning_curves.png.")
@@ -130,7 +130,7 @@ def main(argv: list[str]) -> None:
     if _OUTPUT.value:
         output = _OUTPUT.value
     elif len(folders) == 1 and len(paths) == 1:
-        output = os.path.join(paths[0], "plots", "learning_curves.png")
+        output = RunPaths(paths[0]).plot("learning_curves.png")
     else:
         sys.exit("gac_dmc.plot: error: say where to write: --output=<file.png>")
     if not output.endswith(".png"):

@@ -20,7 +20,7 @@ import time
 
 import submitit
 
-from gac_dmc.workdir import open_append
+from gac_dmc.workdir import RunPaths, open_append
 
 _CHILDREN: dict[str, subprocess.Popen] = {}  # live processes of this job; never pickled
 # The trainer's exit on SIGTERM or SIGINT (Ctrl-C): saved and exited, or killed before.
@@ -60,8 +60,9 @@ class TrainAndEvaluate(submitit.helpers.Checkpointable):
         self.signal_delay_s = signal_delay_s
 
     def __call__(self) -> str:
-        os.makedirs(os.path.join(self.workdir, "eval"), exist_ok=True)
-        log_path = os.path.join(self.workdir, "eval", "evaluator.log")
+        paths = RunPaths(self.workdir)
+        os.makedirs(paths.eval_dir, exist_ok=True)
+        log_path = paths.eval_log
         with open_append(log_path) as log:
             log_start = os.fstat(log.fileno()).st_size  # earlier attempts wrote before it
             _CHILDREN["eval"] = subprocess.Popen(self.eval_command, stdout=log, stderr=log,

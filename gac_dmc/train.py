@@ -28,7 +28,8 @@ from gac_dmc.kill_points import kill_at
 from gac_dmc.metrics import first_reward_step
 from gac_dmc.progress import RemainingTime
 from gac_dmc.workdir import (LinkInRunFolder, LockHeld, RunPaths, describe_changes,
-                             prepare_workdir, record_config_change, write_json_atomic)
+                             prepare_workdir, record_config_change, run_folder,
+                             write_json_atomic)
 
 
 def define_flags() -> None:
@@ -53,7 +54,8 @@ def define_flags() -> None:
 
 
 def default_workdir(config: ConfigDict) -> str:
-    return os.path.join("runs", config.task, config.agent.name, f"seed{config.seed}")
+    """--workdir's default: the config's run under runs/."""
+    return run_folder("runs", config.task, config.agent.name, config.seed)
 
 
 class Diverged(RuntimeError):

@@ -104,7 +104,7 @@ def visualize(workdir: str, step: int, rollout_steps: int, dims: tuple[int, int]
         with torch.no_grad():
             candidates = pi_e_candidates(mu, log_std.exp(), a["num_samples"], a["sample_range"],
                                          generator).numpy()
-    path = os.path.join(paths.root, "plots", f"q_{step}.png")
+    path = paths.plot(f"q_{step}.png")
     title = (f"{config['task']} {a['name']} step {step}, state after {rollout_steps} eval steps, "
              f"beta_t {beta:g}")
     draw(path, title, grid, q, base, weights, candidates, dims)

@@ -88,6 +88,19 @@ class RunPaths:
     def eval_lock(self) -> str:
         return self._join("eval", "evaluator.lock")
 
+    @property
+    def eval_log(self) -> str:
+        return self._join("eval", "evaluator.log")  # a sweep job's evaluator output
+
+    def plot(self, name: str) -> str:
+        """A figure or report of the reading tools (plot, critic_bias, visualize_q, ...)."""
+        return self._join("plots", name)
+
+
+def run_folder(root: str, task: str, agent: str, seed: int) -> str:
+    """Where trainers, sweeps and the benchmarks put the run of (task, agent, seed) under root."""
+    return os.path.join(root, task, agent, f"seed{seed}")
+
 
 # gac_dmc.fork assembles a run folder at `<folder>` + this before renaming it into place; readers
 # that look for runs skip such a folder, which a killed fork may leave behind.

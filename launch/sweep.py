@@ -32,7 +32,7 @@ from gac_dmc.metrics import RowsError
 from gac_dmc.run_status import run_status
 from gac_dmc.slurm_queue import (QueueError, job_comment, queued_runs, record_jobs,
                                   submission_lock)
-from gac_dmc.workdir import RunPaths, config_changes, describe_changes
+from gac_dmc.workdir import RunPaths, config_changes, describe_changes, run_folder
 
 if TYPE_CHECKING:
     import submitit
@@ -192,7 +192,7 @@ def build_grid(config_file: str, overrides: list[str], tasks: list[str], agents:
                 config = base.copy_and_resolve_references()
                 config.task, config.agent.name, config.seed = task, agent, seed
                 validate(config)
-                workdir = os.path.abspath(os.path.join(root, task, agent, f"seed{seed}"))
+                workdir = os.path.abspath(run_folder(root, task, agent, seed))
                 configs.append(config)
                 train = (sys.executable, "-m", "gac_dmc.train", f"--config={config_file}",
                          f"--config.task={task}", f"--config.agent.name={agent}",
