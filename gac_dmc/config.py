@@ -14,8 +14,8 @@ from gac_dmc.agents import (AGENTS, CHOICES, FIELDS, SHAPE_FIELDS, TRAINER_FIELD
                             unknown_agent)
 
 # Fields that change how fast a run goes, and at most the float rounding of what it computes (the
-# thread count changes how matmuls and QR sum); a resumed run may change them without
-# --allow_config_change.
+# thread count changes how matmuls and QR sum) and, between CPU and CUDA, the agent's random draws
+# (torch_state.generator_from_numpy); a resumed run may change them without --allow_config_change.
 RUNTIME_FIELDS = ("num_threads", "device", "log_to_console")
 # config.update_schedule: when the trainer makes its updates (base_config says how).
 UPDATE_SCHEDULES = ("interleaved", "blocks")

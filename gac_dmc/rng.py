@@ -52,6 +52,6 @@ def set_global_rng_state(state: dict[str, Any]) -> None:
     random.setstate((int(py["version"]), tuple(int(x) for x in py["internal"]), py["gauss"]))
     np.random.set_state(mt19937_from_tree(state["numpy"]))
     torch.set_rng_state(torch.from_numpy(np.array(state["torch"], dtype=np.uint8)))
-    if "torch_cuda" in state and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(
-            [torch.from_numpy(np.array(s, dtype=np.uint8)) for s in state["torch_cuda"]])
+    if "torch_cuda" in state and torch.cuda.is_available():  # the GPUs visible now, of those saved
+        torch.cuda.set_rng_state_all([torch.from_numpy(np.array(s, dtype=np.uint8))
+                                      for s in state["torch_cuda"][:torch.cuda.device_count()]])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from typing import Any
 
 import numpy as np
@@ -44,4 +45,12 @@ def generator_to_numpy(generator: torch.Generator) -> np.ndarray:
 
 
 def generator_from_numpy(generator: torch.Generator, array: np.ndarray) -> None:
-    generator.set_state(torch.from_numpy(np.array(array, dtype=np.uint8)))
+    """Restores a state saved by generator_to_numpy. CPU and CUDA generators are different
+    algorithms (mt19937 against Philox): a state saved on the other device type seeds this one
+    from its bytes instead, so a run moved between them goes on deterministically."""
+    state = np.array(array, dtype=np.uint8)
+    if state.size == generator.get_state().numel():
+        generator.set_state(torch.from_numpy(state))
+    else:
+        generator.manual_seed(int.from_bytes(hashlib.sha256(state.tobytes()).digest()[:8],
+                                             "little"))

@@ -171,7 +171,7 @@ class Trainer:
         steps = self.full_store.steps()
         for step in reversed(steps):
             try:
-                tree, _ = self.full_store.restore(step)
+                tree, meta = self.full_store.restore(step)
             except IncompatibleCheckpoint:
                 raise
             except CheckpointError as e:
@@ -200,6 +200,12 @@ class Trainer:
             self._forget_first_reward_after(step)
             self._first_reward_from_replay()
             self._log(f"resumed from full checkpoint at env step {step}")
+            saved_on, now_on = str(meta.get("device", "cpu")), self.metadata["device"]
+            if saved_on.split(":")[0] != now_on.split(":")[0]:
+                print(f"warning: full checkpoint {step} was trained on {saved_on} and the run goes "
+                      f"on on {now_on}, whose random generator is another algorithm: the agent's "
+                      "draws from here on are seeded from the saved ones, not continued (pin "
+                      "--config.device to keep one)", file=sys.stderr, flush=True)
             return step
         if os.path.exists(self.paths.forked_from):  # policies and scores up to the fork are there
             raise IncompatibleCheckpoint(

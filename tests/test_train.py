@@ -248,6 +248,36 @@ def test_a_fork_holds_the_run_up_to_its_step_and_trains_on_as_a_resume_would(tin
         train_here(broken.root, tiny_config())
 
 
+def test_a_checkpoint_trained_on_a_gpu_resumes_on_a_cpu_with_its_draws_reseeded(
+        tiny_run, tmp_path, capfd):
+    """Full checkpoint 800 of the tiny run made into a GPU run's (device cuda in its metadata and
+    a CUDA generator's 16-byte Philox state, which a CPU generator cannot take) resumes on this
+    CPU: with one warning, and with draws seeded from the saved state, the same on every resume."""
+    finals = []
+    for name in ("a", "b"):
+        paths = RunPaths(shutil.copytree(tiny_run, str(tmp_path / name)))
+        os.unlink(paths.done)
+        shutil.rmtree(os.path.join(paths.policy, "1200"))
+        saved = CheckpointStore(paths.checkpoints, read_only=True)
+        tree, meta = saved.restore(800)
+        saved.close()
+        tree["agent"]["generator"] = np.arange(16, dtype=np.uint8)
+        shutil.rmtree(paths.checkpoints)
+        store = CheckpointStore(paths.checkpoints)
+        store.save(800, tree, {**meta, "device": "cuda"})
+        store.close()
+        assert train_here(paths.root, tiny_config()) == 0
+        warnings = [line for line in capfd.readouterr().err.splitlines() if "trained on" in line]
+        assert warnings == ["warning: full checkpoint 800 was trained on cuda and the run goes on "
+                            "on cpu, whose random generator is another algorithm: the agent's "
+                            "draws from here on are seeded from the saved ones, not continued "
+                            "(pin --config.device to keep one)"]
+        finals.append(_final_state(paths.root))
+    assert_same(finals[0], finals[1])
+    assert not np.array_equal(finals[0][0]["agent"]["generator"],
+                              _final_state(tiny_run)[0]["agent"]["generator"])
+
+
 def _signalled_at(point: str, workdir: str, *overrides: str) -> subprocess.CompletedProcess:
     """The trainer run to its end with a signal it sends itself at a kill point (`<point>@TERM`)."""
     return subprocess.run(train_command(workdir, *overrides), cwd=REPO, capture_output=True,
