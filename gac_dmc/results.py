@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import fcntl
+import math
 import os
 from typing import Any, Iterable
 
@@ -150,6 +151,17 @@ def first_reward_rows(workdir: str, benchmark: str, variant: str,
              **seen, "commit": commit}]
 
 
+# A rerun of the same run on another CPU computes it to float rounding (other SIMD kernels sum in
+# another order): its values are the recorded ones within this; a different run is far outside.
+SAME_RUN_RTOL, SAME_RUN_ATOL = 1e-6, 1e-9
+
+
+def _same_value(old: Any, new: Any) -> bool:
+    if isinstance(old, float) and isinstance(new, float):
+        return math.isclose(old, new, rel_tol=SAME_RUN_RTOL, abs_tol=SAME_RUN_ATOL)
+    return old == new
+
+
 def _key(row: dict[str, Any], key: tuple[str, ...] = KEY) -> tuple:
     return tuple(row[k] for k in key)
 
@@ -157,7 +169,8 @@ def _key(row: dict[str, Any], key: tuple[str, ...] = KEY) -> tuple:
 def append(path: str, new_rows: Iterable[dict[str, Any]], columns: tuple[str, ...] = COLUMNS,
            key: tuple[str, ...] = KEY) -> int:
     """Adds the rows not yet in `path` (one per `key`) and returns how many; the file stays sorted
-    by `key` and is replaced atomically. A row already there with other values is refused."""
+    by `key` and is replaced atomically. A row already there is kept as it is, and one with other
+    values than it (beyond float rounding) is refused."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     with open(path + ".lock", "a") as lock:  # two grids may record into one file at once
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -174,7 +187,8 @@ def _append_locked(path: str, new_rows: Iterable[dict[str, Any]], columns: tuple
             rows[_key(row, key)] = row
             added += 1
             continue
-        changed = [c for c in columns if c not in (*key, "commit") and old[c] != row[c]]
+        changed = [c for c in columns
+                   if c not in (*key, "commit") and not _same_value(old[c], row[c])]
         if changed:
             at = f" at {row['env_steps']} env steps" if "env_steps" in key else ""
             raise ResultsError(

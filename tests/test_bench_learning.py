@@ -216,6 +216,9 @@ def test_results_rows_round_trip_and_a_rerun_never_duplicates_them(tmp_path):
     with pytest.raises(results.ResultsError, match="walker-run gac seed 3 of variant 'base'"):
         results.append(csv_path, changed)
     assert open(csv_path).read() == before
+    # The same run recomputed on another CPU, to float rounding: the recorded row stays.
+    rounded = [{**rows[1], "eval_return": rows[1]["eval_return"] * (1 + 5e-9)}]
+    assert results.append(csv_path, rounded) == 0 and open(csv_path).read() == before
     assert results.variant_name("configs/gac_plus.py", ["--config.b=1", "--config.a=2"]) == \
         "gac_plus a=2 b=1"
 
