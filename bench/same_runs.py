@@ -65,7 +65,8 @@ def main(argv: list[str]) -> None:
     identical = True
     for task in _TASKS.value:
         for seed in seeds:
-            trees = [train(os.path.abspath(config), run_folder(_ROOT.value, task, name, seed), task, seed)
+            trees = [train(os.path.abspath(config), run_folder(_ROOT.value, task, name, seed),
+                           task, seed)
                      for name, config in (("a", _A.value), ("b", _B.value))]
             differ, only_a, only_b = tree_differences(*trees)
             identical &= not differ

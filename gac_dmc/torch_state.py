@@ -44,13 +44,18 @@ def generator_to_numpy(generator: torch.Generator) -> np.ndarray:
     return generator.get_state().numpy().copy()
 
 
+# Bytes of a generator's state by device type: CPU generators are mt19937, CUDA ones Philox.
+_STATE_BYTES = {"cpu": 5056, "cuda": 16}
+
+
 def generator_from_numpy(generator: torch.Generator, array: np.ndarray) -> None:
-    """Restores a state saved by generator_to_numpy. CPU and CUDA generators are different
-    algorithms (mt19937 against Philox): a state saved on the other device type seeds this one
-    from its bytes instead, so a run moved between them goes on deterministically."""
+    """Restores a state saved by generator_to_numpy. One saved on the other device type, another
+    algorithm, seeds this generator from its bytes instead, so a run moved between CPU and GPU
+    goes on deterministically; any other state is set as it is (and refused if it does not fit)."""
     state = np.array(array, dtype=np.uint8)
-    if state.size == generator.get_state().numel():
-        generator.set_state(torch.from_numpy(state))
-    else:
+    other = {"cpu": "cuda", "cuda": "cpu"}.get(generator.device.type)
+    if other is not None and state.size == _STATE_BYTES[other]:
         generator.manual_seed(int.from_bytes(hashlib.sha256(state.tobytes()).digest()[:8],
                                              "little"))
+    else:
+        generator.set_state(torch.from_numpy(state))

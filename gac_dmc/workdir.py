@@ -152,7 +152,7 @@ def write_json_atomic(path: str, obj: Any) -> None:
 def write_text_atomic(path: str, text: str) -> None:
     """A text file that readers see whole or not at all; its folder is made if missing."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}"
+    tmp = f"{path}.tmp"  # a fixed name: the next write replaces what a killed one left
     with open_new(tmp) as f:
         f.write(text)
     os.replace(tmp, path)
@@ -162,7 +162,7 @@ def save_figure_atomic(fig: Any, path: str) -> None:
     """A matplotlib figure as a PNG that readers see whole or not at all; its folder is made if
     missing."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp{os.getpid()}.png"
+    tmp = f"{path}.tmp"  # a fixed name: the next write replaces what a killed one left
     with open_new(tmp, binary=True) as f:
         fig.savefig(f, format="png", dpi=100)
     os.replace(tmp, path)
