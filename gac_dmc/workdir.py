@@ -8,7 +8,7 @@ import errno
 import fcntl
 import json
 import os
-from typing import IO, Any
+from typing import IO, Any, Callable
 
 
 @dataclasses.dataclass(frozen=True)
@@ -149,23 +149,24 @@ def write_json_atomic(path: str, obj: Any) -> None:
     os.replace(tmp, path)
 
 
-def write_text_atomic(path: str, text: str) -> None:
-    """A text file that readers see whole or not at all; its folder is made if missing."""
+def _replace_whole(path: str, write: Callable[[IO], Any], binary: bool = False) -> None:
+    """`write` into a temporary file renamed over `path`, so readers see the old file or the new
+    one; its folder is made if missing."""
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
     tmp = f"{path}.tmp"  # a fixed name: the next write replaces what a killed one left
-    with open_new(tmp) as f:
-        f.write(text)
+    with open_new(tmp, binary=binary) as f:
+        write(f)
     os.replace(tmp, path)
+
+
+def write_text_atomic(path: str, text: str) -> None:
+    """A report file that readers see whole or not at all."""
+    _replace_whole(path, lambda f: f.write(text))
 
 
 def save_figure_atomic(fig: Any, path: str) -> None:
-    """A matplotlib figure as a PNG that readers see whole or not at all; its folder is made if
-    missing."""
-    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    tmp = f"{path}.tmp"  # a fixed name: the next write replaces what a killed one left
-    with open_new(tmp, binary=True) as f:
-        fig.savefig(f, format="png", dpi=100)
-    os.replace(tmp, path)
+    """A matplotlib figure as a PNG that readers see whole or not at all."""
+    _replace_whole(path, lambda f: fig.savefig(f, format="png", dpi=100), binary=True)
 
 
 def read_json(path: str) -> Any:
